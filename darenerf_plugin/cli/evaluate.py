@@ -1,0 +1,57 @@
+"""``darenerf-eval --run DIR [--output PATH]``: evaluate a trained run on its test split."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from darenerf_plugin.cli.common import cli_errors, run_dir_arg
+
+PROG = "darenerf-eval"
+
+
+@dataclasses.dataclass
+class EvalArgs:
+    """Evaluate a trained run on every test image: PSNR, SSIM, MS-SSIM / D-SSIM, LPIPS (AlexNet and VGG),
+    rendering speed and model size, written as JSON (nerfstudio ns-eval layout plus per-image values)."""
+
+    run: Path
+    """The run folder (holds config.json and checkpoints/)."""
+    output: Path | None = None
+    """Where to write the JSON (default: <run>/eval.json)."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where to render."""
+    chunk: int = 8192
+    """Rays per rendering chunk."""
+
+
+def main(args: EvalArgs) -> Path:
+    from darenerf_plugin.engine.evaluate import evaluate, write_eval
+    from darenerf_plugin.engine.loading import load_run
+
+    run = run_dir_arg(args.run)
+    loaded = load_run(run, device=args.device)
+    result = evaluate(loaded, chunk=args.chunk)
+    out = args.output or run / "eval.json"
+    write_eval(result, out)
+    r = result["results"]
+    fmt = lambda v, p=3: "n/a" if v is None else f"{v:.{p}f}"  # noqa: E731
+    print(f"{result['method_name']} on {result['experiment_name']} ({result['num_images']} test images, "
+          f"step {result['steps']}): PSNR {fmt(r['psnr'], 2)}  SSIM {fmt(r['ssim'])}  D-SSIM {fmt(r['dssim'], 4)}  "
+          f"LPIPS alex {fmt(r['lpips_alex'])} vgg {fmt(r['lpips_vgg'])}")
+    for net, why in result["lpips_unavailable"].items():
+        print(f"  LPIPS {net}: null ({why})")
+    print(f"  -> {out}")
+    return out
+
+
+def entrypoint() -> None:
+    with cli_errors(PROG):
+        main(tyro.cli(EvalArgs, prog=PROG))
+
+
+if __name__ == "__main__":
+    entrypoint()

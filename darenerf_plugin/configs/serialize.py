@@ -1,0 +1,175 @@
+"""Config <-> JSON without pickle or code execution.
+
+A saved config is plain JSON. Polymorphic components (a plane parameterisation, a field, a dataparser ...) are
+written with a ``"_type"`` key holding the name under which their config class is registered in an entry-point
+group; loading resolves that name through the registry only, never through an import path taken from the file.
+Everything else is rebuilt from the dataclass type annotations, so a tampered file can at worst produce a config
+error, never run code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
+
+from darenerf_plugin.errors import ConfigError
+
+TYPE_KEY = "_type"
+
+
+def _component_name(cls: type) -> str | None:
+    from darenerf_plugin import registry  # lazy: the registry imports configs
+
+    return registry.component_name_of(cls)
+
+
+def _component_class(name: str, base: type, where: str) -> type:
+    from darenerf_plugin import registry
+
+    cls = registry.component_class(name)
+    if cls is None:
+        raise ConfigError(f"{where}: unknown component {name!r} (is the plugin that registers it installed?)")
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise ConfigError(f"{where}: component {name!r} is a {cls.__name__}, expected a {base.__name__}")
+    return cls
+
+
+def to_dict(cfg: Any) -> Any:
+    """Turn a config dataclass (recursively) into JSON-compatible values."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        out: dict[str, Any] = {}
+        name = _component_name(type(cfg))
+        if name is not None:
+            out[TYPE_KEY] = name
+        for f in dataclasses.fields(cfg):
+            out[f.name] = to_dict(getattr(cfg, f.name))
+        return out
+    if isinstance(cfg, Path):
+        return str(cfg)
+    if isinstance(cfg, enum.Enum):
+        return cfg.value
+    if isinstance(cfg, (list, tuple)):
+        return [to_dict(v) for v in cfg]
+    if isinstance(cfg, dict):
+        return {str(k): to_dict(v) for k, v in cfg.items()}
+    if cfg is None or isinstance(cfg, (bool, int, float, str)):
+        return cfg
+    raise ConfigError(f"cannot serialise config value of type {type(cfg).__name__}: {cfg!r}")
+
+
+def _is_union(tp: Any) -> bool:
+    return get_origin(tp) in (Union, types.UnionType)
+
+
+def from_dict(tp: Any, value: Any, where: str = "config") -> Any:
+    """Rebuild a value of annotated type ``tp`` from :func:`to_dict` output."""
+    if tp is Any:
+        return value
+    if _is_union(tp):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return from_dict(arg, value, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(f"{where}: value {value!r} matches no option of {tp}: {'; '.join(errors)}")
+    origin = get_origin(tp)
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"{where}: {value!r} is not one of {list(get_args(tp))}")
+        return value
+    if origin is typing.Annotated:
+        return from_dict(get_args(tp)[0], value, where)
+    if origin in (tuple,):
+        args = get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(from_dict(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{where}: expected {len(args)} items, got {len(value)}")
+        return tuple(from_dict(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin in (list,):
+        (arg,) = get_args(tp) or (Any,)
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        return [from_dict(arg, v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if origin in (dict,):
+        key_t, val_t = get_args(tp) or (str, Any)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected an object, got {value!r}")
+        return {k: from_dict(val_t, v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected an object for {tp.__name__}, got {value!r}")
+        cls = tp
+        if TYPE_KEY in value:
+            cls = _component_class(value[TYPE_KEY], tp, where)
+        hints = get_type_hints(cls)
+        kwargs = {}
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(value) - names - {TYPE_KEY}
+        if unknown:
+            raise ConfigError(f"{where}: unknown field(s) {sorted(unknown)} for {cls.__name__}")
+        for f in dataclasses.fields(cls):
+            if f.name in value:
+                kwargs[f.name] = from_dict(hints[f.name], value[f.name], f"{where}.{f.name}")
+        try:
+            return cls(**kwargs)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    if tp is Path:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a path string, got {value!r}")
+        return Path(value)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        return tp(value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if tp is type(None):
+        if value is not None:
+            raise ConfigError(f"{where}: expected null, got {value!r}")
+        return None
+    raise ConfigError(f"{where}: unsupported annotation {tp!r}")
+
+
+def save_json(cfg: Any, path: Path) -> None:
+    """Write ``cfg`` as indented JSON (atomically: temporary file, then rename)."""
+    from darenerf_plugin.utils.io import atomic_write_text
+
+    atomic_write_text(path, json.dumps(to_dict(cfg), indent=2, sort_keys=False) + "\n")
+
+
+def load_json(tp: type, path: Path) -> Any:
+    """Read a config of type ``tp`` written by :func:`save_json`."""
+    try:
+        raw = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no saved config (is this a run folder?)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+    return from_dict(tp, raw, where=str(path))

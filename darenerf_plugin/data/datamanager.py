@@ -1,0 +1,242 @@
+"""The datamanager: random ray batches over all training pixels (and times), and full test images.
+
+Images stay uint8; each batch gathers R pixels, converts only those to float and generates their rays on the fly
+(no per-pixel ray or float image cache, so memory is the uint8 images plus, optionally, one int64 index per
+pixel whose ray hits the scene box).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from darenerf_plugin.configs.base import InstantiateConfig, builds
+from darenerf_plugin.data.batch import RayBatch
+from darenerf_plugin.data.dataparser import DataparserOutputs
+from darenerf_plugin.data.images import SubsetSource
+from darenerf_plugin.data.samplers import PixelSamplerConfig, SamplerContext, UniformPixelSamplerConfig
+from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.kernels.rays import ndc_rays, pixel_rays, ray_box_intersect
+
+Background = Literal["auto", "white", "black", "random", "none"]
+
+
+@dataclasses.dataclass
+class DataManagerConfig(InstantiateConfig):
+    """Ray batches from a dataparser's splits."""
+
+    batch_size: int = 4096
+    """Rays per training step (TensoRF / HexPlane / supplementary E: 4096)."""
+    sampler: PixelSamplerConfig = dataclasses.field(default_factory=UniformPixelSamplerConfig)
+    """Which pixels each batch draws (uniform, or ISG/IST importance sampling for video)."""
+    background: Background = "auto"
+    """Background colour composited behind the rendering: auto = white when the images carry alpha (NeRF-synthetic,
+    D-NeRF, as the papers do) and none otherwise; random = a random colour per ray while training."""
+    ndc: Literal["auto", "on", "off"] = "auto"
+    """Normalised device coordinates: auto = on for forward-facing captures only."""
+    filter_rays_outside_box: bool = True
+    """Never draw pixels whose rays miss the scene box (TensoRF / HexPlane filter them at start; not in NDC)."""
+    filter_max_pixels: int = 200_000_000
+    """Skip that filtering above this many training pixels (it keeps one int64 per pixel)."""
+    train_fraction: float = 1.0
+    """Fraction of the training images kept (a fixed random subset; supplementary table S9 uses 0.75 and 0.5)."""
+    train_fraction_seed: int = 0
+    """Seed of that subset."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RayPlan:
+    """How rays are made for this scene, decided from the data (see :func:`plan_rays`)."""
+
+    ndc: bool
+    background: Literal["white", "black", "random"] | None
+    box: tuple[tuple[float, float, float], tuple[float, float, float]]
+    near: float
+    far: float
+    notes: tuple[tuple[str, str, str], ...]
+
+
+def plan_rays(config: DataManagerConfig, train: DataparserOutputs) -> RayPlan:
+    """Decide NDC and background compositing from the scene's properties (the data decides; flags can force)."""
+    notes = []
+    if config.ndc == "auto":
+        ndc = train.forward_facing
+        notes.append(("rays", "NDC", "forward-facing capture") if ndc else ("rays", "world space", "not a forward-facing capture"))
+    else:
+        ndc = config.ndc == "on"
+        notes.append(("rays", "NDC" if ndc else "world space", f"forced by --datamanager.ndc {config.ndc}"))
+    if ndc and (train.ndc_focal is None or train.ndc_box is None):
+        raise ConfigError(f"NDC rays need a forward-facing capture; the {train.family} parser gives no NDC focal/box")
+    if config.background == "auto":
+        bg = "white" if train.has_alpha else None
+        notes.append(("background", "white", "images carry alpha") if bg
+                     else ("background", "none", "images have no alpha"))
+    elif config.background == "none":
+        bg = None
+        notes.append(("background", "none", "forced"))
+    else:
+        bg = config.background
+        notes.append(("background", bg, "forced" + ("" if train.has_alpha else "; the images have no alpha")))
+    if ndc:
+        assert train.ndc_box is not None
+        box = train.ndc_box.tolist()
+        near, far = 0.0, 1.0
+    else:
+        box = train.scene_box.tolist()
+        near, far = train.near, train.far
+    return RayPlan(ndc=ndc, background=bg, box=(tuple(box[0]), tuple(box[1])), near=near, far=far, notes=tuple(notes))
+
+
+def make_rays(data: DataparserOutputs, plan: RayPlan, img: Tensor, rows: Tensor, cols: Tensor,
+              device: torch.device) -> tuple[Tensor, Tensor, Tensor | None]:
+    """Origins, directions and times of the rays through pixels (img, rows, cols) of ``data``."""
+    cams = data.cameras
+    dist = cams.distortion[img] if cams.distortion is not None else None
+    o, d = pixel_rays(cams.c2w[img], cams.fx[img], cams.fy[img], cams.cx[img], cams.cy[img], cols, rows, dist)
+    if plan.ndc:
+        assert data.ndc_focal is not None
+        h, w = data.images.hw
+        o, d = ndc_rays(o, d, float(w), float(h), data.ndc_focal, near=1.0)
+    times = cams.times[img] if cams.times is not None else None
+    return o.to(device), d.to(device), (times.to(device) if times is not None else None)
+
+
+@builds(DataManagerConfig)
+class DataManager:
+    """Training batches and evaluation images.
+
+    Args:
+        config: datamanager config.
+        train: training split.
+        test: evaluation split (or None).
+        max_steps: run length (for staged samplers).
+        device: where batches go.
+        cache_dir: where samplers may cache derived data.
+    """
+
+    def __init__(self, config: DataManagerConfig, train: DataparserOutputs, test: DataparserOutputs | None,
+                 max_steps: int, device: torch.device, cache_dir: str | None = None):
+        self.config = config
+        self.device = device
+        if not 0 < config.train_fraction <= 1:
+            raise ConfigError(f"--datamanager.train-fraction must be in (0, 1], got {config.train_fraction}")
+        if config.batch_size < 1:
+            raise ConfigError(f"--datamanager.batch-size must be >= 1, got {config.batch_size}")
+        self.notes: list[tuple[str, str, str]] = []
+        if config.train_fraction < 1:
+            train = _subset(train, config.train_fraction, config.train_fraction_seed)
+            self.notes.append(("training images", f"{len(train.images)} kept", f"train_fraction {config.train_fraction}"))
+        self.train = train
+        self.test = test
+        self.plan = plan_rays(config, train)
+        self.notes.extend(self.plan.notes)
+        candidates = self._box_candidates()
+        self.sampler = config.sampler.setup(data=train, context=SamplerContext(max_steps, candidates, cache_dir))
+        self.notes.append(("pixel sampler", self.sampler.describe(), ""))
+        self.generator = torch.Generator().manual_seed(0)
+
+    def seed(self, seed: int) -> None:
+        self.generator.manual_seed(seed)
+
+    def _box_candidates(self) -> Tensor | None:
+        n, (h, w) = len(self.train.images), self.train.images.hw
+        if not self.config.filter_rays_outside_box or self.plan.ndc:
+            return None
+        if n * h * w > self.config.filter_max_pixels:
+            self.notes.append(("ray filter", "off", f"{n * h * w} pixels > filter_max_pixels"))
+            return None
+        box = torch.tensor(self.plan.box)
+        keep = []
+        rows = torch.arange(h).repeat_interleave(w)
+        cols = torch.arange(w).repeat(h)
+        for i in range(n):
+            img = torch.full((h * w,), i, dtype=torch.long)
+            o, d, _ = make_rays(self.train, self.plan, img, rows, cols, torch.device("cpu"))
+            _, _, hit = ray_box_intersect(o, d, box, self.plan.near, self.plan.far)
+            keep.append(hit.nonzero()[:, 0] + i * h * w)
+        cand = torch.cat(keep)
+        if len(cand) == 0:
+            raise ConfigError("no training ray hits the scene box; check the scene box and near/far of the dataset")
+        self.notes.append(("ray filter", "rays that miss the box dropped", f"{len(cand)} of {n * h * w} training rays hit it"))
+        return cand
+
+    def _background(self, n: int, training: bool) -> Tensor | None:
+        bg = self.plan.background
+        if bg is None:
+            return None
+        if bg == "random" and training:
+            return torch.rand(n, 3, generator=self.generator)
+        value = 0.0 if bg == "black" else 1.0  # evaluation of a random-background run uses white, as HexPlane
+        return torch.full((n, 3), value)
+
+    def _targets(self, px: np.ndarray, bg: Tensor | None) -> Tensor:
+        x = torch.from_numpy(px).float() / 255.0
+        rgb = x[:, :3]
+        if x.shape[1] == 4:
+            a = x[:, 3:4]
+            rgb = rgb * a + (bg if bg is not None else torch.zeros_like(rgb)) * (1 - a)
+        return rgb
+
+    def next_batch(self, step: int) -> RayBatch:
+        """A training batch for ``step``."""
+        flat = self.sampler.sample(self.config.batch_size, step, self.generator)
+        h, w = self.train.images.hw
+        img, rem = flat // (h * w), flat % (h * w)
+        rows, cols = rem // w, rem % w
+        px = self.train.images.gather(img.numpy(), rows.numpy(), cols.numpy())
+        bg = self._background(len(flat), training=True)
+        o, d, t = make_rays(self.train, self.plan, img, rows, cols, self.device)
+        return RayBatch(o, d, t, self._targets(px, bg).to(self.device), None if bg is None else bg.to(self.device))
+
+    def num_eval_images(self) -> int:
+        return 0 if self.test is None else len(self.test.images)
+
+    def eval_image(self, i: int, data: DataparserOutputs | None = None) -> tuple[RayBatch, Tensor]:
+        """All rays of evaluation image ``i`` and its ground truth (H, W, 3) in [0, 1]."""
+        data = data or self.test
+        assert data is not None
+        h, w = data.images.hw
+        rows = torch.arange(h).repeat_interleave(w)
+        cols = torch.arange(w).repeat(h)
+        img = torch.full((h * w,), i, dtype=torch.long)
+        bg = self._background(h * w, training=False)
+        px = data.images.image(i).reshape(h * w, -1)
+        gt = self._targets(np.ascontiguousarray(px), bg).view(h, w, 3)
+        o, d, t = make_rays(data, self.plan, img, rows, cols, self.device)
+        return RayBatch(o, d, t, None, None if bg is None else bg.to(self.device)), gt
+
+    def rays_for_camera(self, cameras, h: int, w: int, data: DataparserOutputs) -> RayBatch:
+        """Rays of an arbitrary camera (index 0 of ``cameras``) with the split's conventions (render paths)."""
+        rows = torch.arange(h).repeat_interleave(w)
+        cols = torch.arange(w).repeat(h)
+        img = torch.zeros(h * w, dtype=torch.long)
+        proxy = _CameraProxy(data, cameras)
+        o, d, t = make_rays(proxy, self.plan, img, rows, cols, self.device)  # type: ignore[arg-type]
+        bg = self._background(h * w, training=False)
+        return RayBatch(o, d, t, None, None if bg is None else bg.to(self.device))
+
+
+class _CameraProxy:
+    """Duck-typed stand-in for DataparserOutputs holding other cameras (for render paths)."""
+
+    def __init__(self, data: DataparserOutputs, cameras):
+        self.cameras = cameras
+        self.images = data.images
+        self.ndc_focal = data.ndc_focal
+
+
+def _subset(data: DataparserOutputs, fraction: float, seed: int) -> DataparserOutputs:
+    n = len(data.images)
+    k = max(1, int(round(n * fraction)))
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(n, generator=g)[:k].sort().values
+    return dataclasses.replace(
+        data,
+        images=SubsetSource(data.images, idx.numpy()),
+        cameras=data.cameras[idx],
+        image_names=[data.image_names[i] for i in idx.tolist()],
+    )

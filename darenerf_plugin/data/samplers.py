@@ -1,0 +1,66 @@
+"""Pixel samplers: which training pixels each batch draws."""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+
+import torch
+from torch import Tensor
+
+from darenerf_plugin.configs.base import InstantiateConfig, builds
+from darenerf_plugin.data.dataparser import DataparserOutputs
+
+
+@dataclasses.dataclass(frozen=True)
+class SamplerContext:
+    """Run facts a sampler may need.
+
+    Attributes:
+        max_steps: length of the run (staged samplers scale their stages with it).
+        candidates: flat pixel indices worth sampling (rays that hit the scene box), or None for all pixels.
+        cache_dir: a folder where samplers may cache derived data (e.g. importance weights), or None.
+    """
+
+    max_steps: int
+    candidates: Tensor | None = None
+    cache_dir: str | None = None
+
+
+@dataclasses.dataclass
+class PixelSamplerConfig(InstantiateConfig):
+    """Base config of pixel samplers."""
+
+
+class PixelSampler(abc.ABC):
+    """Draws flat pixel indices ``image * H * W + row * W + col`` into the training split."""
+
+    def __init__(self, config: PixelSamplerConfig, data: DataparserOutputs, context: SamplerContext):
+        self.config = config
+        self.data = data
+        self.context = context
+
+    @abc.abstractmethod
+    def sample(self, n: int, step: int, generator: torch.Generator) -> Tensor:
+        """``n`` flat pixel indices (int64, CPU) for training step ``step``."""
+
+    def describe(self) -> str:
+        return type(self).__name__
+
+
+@dataclasses.dataclass
+class UniformPixelSamplerConfig(PixelSamplerConfig):
+    """Uniform random pixels over all training images (and times)."""
+
+
+@builds(UniformPixelSamplerConfig)
+class UniformPixelSampler(PixelSampler):
+    def sample(self, n: int, step: int, generator: torch.Generator) -> Tensor:
+        cand = self.context.candidates
+        if cand is not None:
+            return cand[torch.randint(len(cand), (n,), generator=generator)]
+        h, w = self.data.images.hw
+        return torch.randint(len(self.data.images) * h * w, (n,), generator=generator)
+
+    def describe(self) -> str:
+        return "uniform random pixels"

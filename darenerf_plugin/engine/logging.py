@@ -1,0 +1,104 @@
+"""Run logging: progress bar, metrics.jsonl, events.log, TensorBoard and components.json."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+from darenerf_plugin.utils.io import atomic_write_text
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+class _Bar:
+    def __init__(self, progress: Any, task: Any, total: int):
+        self.progress, self.task, self.total = progress, task, total
+        self._last = 0.0
+
+    def update(self, step: int, scalars: dict[str, float]) -> None:
+        if self.progress is None:
+            return
+        now = time.perf_counter()
+        if now - self._last < 0.2 and step != self.total:
+            return
+        self._last = now
+        self.progress.update(self.task, completed=step,
+                             info=f"loss {scalars['loss']:.4f}  psnr {scalars['train_psnr']:.2f}  "
+                                  f"{scalars['rays_per_sec']:.0f} rays/s")
+
+
+class RunLogger:
+    """Writes everything a run logs. ``quiet`` turns off console output (files are still written)."""
+
+    def __init__(self, run: Path, quiet: bool = False):
+        self.run = Path(run)
+        self.quiet = quiet
+        self.metrics = open(self.run / "metrics.jsonl", "a", buffering=1)
+        self.events = open(self.run / "events.log", "a", buffering=1)
+        self._tb = None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(self.run / "tensorboard"))
+        except Exception as exc:  # tensorboard missing: log files still work
+            self.event(0, f"TensorBoard disabled: {exc}")
+        self._tty = sys.stderr.isatty()
+
+    def _print(self, text: str) -> None:
+        if not self.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+    def components(self, components: list, config: Any) -> None:
+        rows = [{"component": c.component, "choice": c.choice, "why": c.why} for c in components]
+        atomic_write_text(self.run / "components.json", json.dumps(rows, indent=2) + "\n")
+        self._print(f"[darenerf] {config.method_name} -> {self.run}")
+        for r in rows:
+            self._print(f"  {r['component']:<16} {r['choice']}" + (f"  ({r['why']})" if r["why"] else ""))
+
+    def event(self, step: int, text: str) -> None:
+        self.events.write(f"{step}\t{text}\n")
+        if self._tty or text.startswith(("resumed", "non-finite", "--resume")):
+            self._print(f"  step {step}: {text}")
+
+    def scalars(self, step: int, seconds: float, values: dict[str, Any]) -> None:
+        line = {"step": step, "wall_seconds": round(seconds, 4), **{k: _clean(v) for k, v in values.items()}}
+        self.metrics.write(json.dumps(line) + "\n")
+        if self._tb is not None:
+            for k, v in values.items():
+                if isinstance(v, (int, float)) and v is not None and math.isfinite(v):
+                    self._tb.add_scalar(k, v, step)
+        if not self._tty and "loss" in values:
+            msg = f"  step {step}: loss {values['loss']:.5f} psnr {values.get('train_psnr', float('nan')):.2f}"
+            if values.get("test_psnr") is not None:
+                msg += f" test psnr {values['test_psnr']:.2f}"
+            self._print(msg)
+        elif values.get("test_psnr") is not None:
+            self._print(f"  step {step}: test psnr {values['test_psnr']:.2f} ({seconds:.0f} s of training)")
+
+    @contextlib.contextmanager
+    def progress(self, total: int, start: int) -> Iterator[_Bar]:
+        if self.quiet or not self._tty:
+            yield _Bar(None, None, total)
+            return
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        with Progress(TextColumn("[bold]train"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+                      transient=False) as progress:
+            task = progress.add_task("train", total=total, completed=start, info="")
+            yield _Bar(progress, task, total)
+
+    def close(self) -> None:
+        self.metrics.close()
+        self.events.close()
+        if self._tb is not None:
+            self._tb.close()

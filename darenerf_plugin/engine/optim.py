@@ -1,0 +1,31 @@
+"""Optimiser construction and the learning-rate schedule (a pure function of the step)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from darenerf_plugin.engine.train_config import OptimizerConfig
+
+
+def build_optimizer(config: OptimizerConfig, groups: dict[str, list[nn.Parameter]]) -> torch.optim.Adam:
+    """Adam over the model's parameter groups; unknown group names are an error naming the known ones."""
+    lrs = {"grid": config.lr_grid, "net": config.lr_net}
+    unknown = set(groups) - set(lrs)
+    if unknown:
+        raise ValueError(f"model returned parameter groups {sorted(unknown)}; known groups: {sorted(lrs)}")
+    param_groups = [{"params": ps, "lr": lrs[name], "name": name, "lr0": lrs[name]}
+                    for name, ps in groups.items() if ps]
+    return torch.optim.Adam(param_groups, betas=config.betas, eps=config.eps)
+
+
+def lr_scale(config: OptimizerConfig, step: int, max_steps: int, reset_step: int) -> float:
+    """Decay factor lr / lr0 at ``step``: ratio ** ((step - start) / max_steps), start = the last upsampling step
+    when ``reset_on_upsample`` (TensoRF) else 0 (HexPlane)."""
+    start = reset_step if config.reset_on_upsample else 0
+    return config.lr_decay_ratio ** (max(step - start, 0) / max(max_steps, 1))
+
+
+def set_lr(optimizer: torch.optim.Optimizer, scale: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = group["lr0"] * scale

@@ -1,0 +1,95 @@
+"""Assemble a run from its config: dataparser -> splits -> datamanager -> model, recording what was built and why."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import torch
+
+from darenerf_plugin.data.datamanager import DataManager
+from darenerf_plugin.data.dataparser import DataParser, DataparserOutputs
+from darenerf_plugin.engine.train_config import TrainConfig
+from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.models.base import Model, ModelContext
+
+
+@dataclasses.dataclass
+class Component:
+    """One built component and the reason it was chosen (printed at start, saved in components.json)."""
+
+    component: str
+    choice: str
+    why: str
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda was asked for but no CUDA device is available")
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def describe_field(cfg: TrainConfig, train: DataparserOutputs) -> list[Component]:
+    from darenerf_plugin import registry
+
+    out = []
+    field = getattr(cfg.model, "field", None)
+    if field is not None:
+        name = registry.component_name_of(type(field)) or type(field).__name__
+        if train.dynamic:
+            why = f"scene has times ({train.num_times} distinct in [0, 1]): spatio-temporal planes XY.ZT, XZ.YT, YZ.XT"
+        else:
+            why = "static scene (no times): no time planes; plane x line pairs (TensoRF VM)"
+        out.append(Component("field", name, why))
+        planes = getattr(field, "planes", None)
+        if planes is not None:
+            pname = registry.component_name_of(type(planes)) or type(planes).__name__
+            detail = ", ".join(f"{f.name}={getattr(planes, f.name)}" for f in dataclasses.fields(planes))
+            out.append(Component("planes", pname, detail or "dense texels"))
+    return out
+
+
+class Pipeline:
+    """Everything a run needs, built from a :class:`TrainConfig`.
+
+    Args:
+        config: the run config (its ``dataparser.data`` must point at the dataset).
+        device: torch device.
+        training: build the training sampler (eval and render skip it).
+        cache_dir: a folder for derived caches (importance weights); None = the run folder's ``cache/``.
+    """
+
+    def __init__(self, config: TrainConfig, device: torch.device, training: bool = True,
+                 cache_dir: Path | None = None):
+        self.config = config
+        self.device = device
+        self.parser: DataParser = config.dataparser.setup()
+        self.train = self.parser.get_outputs("train")
+        self.test = self.parser.get_outputs("test")
+        if training:
+            self.train.images.load_all()  # decode now: a corrupt image fails before anything is written
+        self.datamanager: DataManager = config.datamanager.setup(
+            train=self.train, test=self.test, max_steps=config.max_steps, device=device,
+            cache_dir=None if cache_dir is None else str(cache_dir))
+        plan = self.datamanager.plan
+        ctx = ModelContext(scene_box=plan.box, near=plan.near, far=plan.far, ndc=plan.ndc,
+                           dynamic=self.train.dynamic, num_times=self.train.num_times, max_steps=config.max_steps)
+        self.model: Model = config.model.setup(context=ctx).to(device)
+        self.components = self._components()
+
+    def _components(self) -> list[Component]:
+        from darenerf_plugin import registry
+
+        parser_name = registry.component_name_of(type(self.config.dataparser)) or type(self.config.dataparser).__name__
+        comps = [Component("dataparser", parser_name, f"{self.train.family} data: {len(self.train.images)} training "
+                           f"images {self.train.images.hw[1]}x{self.train.images.hw[0]}")]
+        comps += describe_field(self.config, self.train)
+        comps += [Component(*note) for note in self.datamanager.notes]
+        comps += [Component(*note) for note in self.model.components()]
+        return comps
+
+    def model_bytes(self) -> int:
+        """Dense fp32 size of the model's parameters in bytes."""
+        return sum(p.numel() * p.element_size() for p in self.model.parameters())

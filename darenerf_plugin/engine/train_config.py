@@ -1,0 +1,86 @@
+"""The top-level training config: one dataclass tree describes a whole run, and it is the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from darenerf_plugin.data.datamanager import DataManagerConfig
+from darenerf_plugin.data.dataparser import DataParserConfig
+from darenerf_plugin.models.base import ModelConfig
+from darenerf_plugin.models.radiance import RadianceModelConfig
+
+
+@dataclasses.dataclass
+class OptimizerConfig:
+    """Adam with two parameter groups and exponential learning-rate decay (TensoRF / HexPlane)."""
+
+    lr_grid: float = 0.02
+    """Learning rate of the planes, coefficients and masks (supplementary E: 0.02)."""
+    lr_net: float = 1e-3
+    """Learning rate of V^RF, the density basis and the colour MLP (supplementary E: 0.001)."""
+    betas: tuple[float, float] = (0.9, 0.99)
+    """Adam betas (supplementary E: 0.9, 0.99)."""
+    eps: float = 1e-8
+    """Adam epsilon."""
+    lr_decay_ratio: float = 0.1
+    """Learning rates decay exponentially to this fraction by the last step (TensoRF's lr_decay_target_ratio)."""
+    reset_on_upsample: bool = False
+    """Restart the decay from the initial rates when the grid is upsampled (TensoRF's lr_upsample_reset); HexPlane
+    keeps following the global decay."""
+    max_grad_norm: float = 0.0
+    """Clip the gradient norm to this value (0 = off)."""
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """A whole training run: data, datamanager, model, optimiser and the run's own settings."""
+
+    method_name: tyro.conf.Suppress[str] = "unnamed"
+    """Registered method this config was made for."""
+    data: Path = Path(".")
+    """Dataset folder."""
+    format: str = "auto"
+    """Dataset format by registered dataparser name (auto = detected from the folder's contents)."""
+    output_dir: Path | None = None
+    """The run folder itself (default: outputs/<scene>/<method>/<timestamp>)."""
+    preset: Literal["quick", "paper"] = "quick"
+    """quick = sized for a 100x100 scene in about 10 minutes on 2 CPU cores; paper = the supplementary's settings
+    for the dataset family."""
+    max_steps: int = 30000
+    """Training steps."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where to train (auto = CUDA when available)."""
+    seed: int = 42
+    """Seed of every random choice (initialisation, ray batches, sample jitter)."""
+    threads: int = 0
+    """CPU threads for torch (0 = torch's default)."""
+    checkpoint_every: int = 1000
+    """Write a checkpoint every N steps (and always at the end and on SIGINT / SIGTERM)."""
+    keep_checkpoints: int = 3
+    """How many of the latest checkpoints to keep."""
+    resume: bool = False
+    """Continue the run in --output-dir from its latest checkpoint."""
+    log_every: int = 50
+    """Log scalars (metrics.jsonl, TensorBoard) every N steps."""
+    eval_every: int = 0
+    """Render some test images and log their PSNR every N steps (0 = only at the end)."""
+    eval_images: int = 3
+    """How many test images (evenly spaced) those evaluations render."""
+    eval_chunk: int = 8192
+    """Rays per chunk when rendering full images."""
+    max_nonfinite_steps: int = 20
+    """Stop after this many consecutive steps with a non-finite loss or gradient (each such step is skipped)."""
+    inject_nonfinite_steps: tuple[int, ...] = ()
+    """Testing aid: make the loss at these steps NaN (exercises the non-finite guard)."""
+    dataparser: DataParserConfig = dataclasses.field(default_factory=DataParserConfig)
+    """Dataset format (detected from the folder's contents unless named with --dataparser)."""
+    datamanager: DataManagerConfig = dataclasses.field(default_factory=DataManagerConfig)
+    """Ray batches."""
+    model: ModelConfig = dataclasses.field(default_factory=RadianceModelConfig)
+    """Sampler, field and renderer."""
+    optim: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
+    """Optimiser and learning-rate schedule."""

@@ -1,0 +1,233 @@
+"""The training loop: schedules, non-finite guard, logging, atomic checkpoints, resume and clean signals."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import torch
+
+from darenerf_plugin.engine import checkpoint as ckpt
+from darenerf_plugin.engine.logging import RunLogger
+from darenerf_plugin.engine.optim import build_optimizer, lr_scale, set_lr
+from darenerf_plugin.engine.pipeline import Pipeline, resolve_device
+from darenerf_plugin.engine.run_dir import prepare_run_dir
+from darenerf_plugin.engine.train_config import TrainConfig
+from darenerf_plugin.errors import TrainingDiverged
+from darenerf_plugin.eval.metrics import psnr
+
+
+class Interrupted(Exception):
+    """Training stopped by SIGINT / SIGTERM after saving a checkpoint."""
+
+    def __init__(self, signum: int, path: Path | None):
+        self.signum = signum
+        self.path = path
+        self.exit_code = 128 + signum
+        super().__init__(f"stopped by {signal.Signals(signum).name}; checkpoint saved to {path}")
+
+
+class Trainer:
+    """Trains one run.
+
+    Args:
+        config: the run config.
+        quiet: no progress output (the report tool drives several trainers).
+        on_step: optional callback ``(trainer, step) -> None`` after each optimisation step (the report tool uses
+            it to evaluate at wall-clock budgets; its time is not counted as training time).
+    """
+
+    def __init__(self, config: TrainConfig, quiet: bool = False,
+                 on_step: Callable[["Trainer", int], None] | None = None):
+        self.config = config
+        self.quiet = quiet
+        self.on_step = on_step
+        self.device = resolve_device(config.device)
+        if config.threads > 0:
+            torch.set_num_threads(config.threads)
+        torch.manual_seed(config.seed)  # plane initialisation draws from the global generator
+        self.pipeline = Pipeline(config, self.device, training=True)
+        self.model = self.pipeline.model
+        self.datamanager = self.pipeline.datamanager
+        self.datamanager.seed(config.seed + 1)
+        self.jitter = torch.Generator(device=self.device).manual_seed(config.seed + 2)
+        self.model.set_generator(self.jitter)  # type: ignore[attr-defined]
+        self.run_dir = prepare_run_dir(config)
+        self.optimizer = build_optimizer(config.optim, self.model.param_groups())
+        self.step = 0
+        self.train_seconds = 0.0
+        self.reset_step = 0
+        self.nonfinite_total = 0
+        self.nonfinite_run = 0
+        self.last_checkpoint: Path | None = None
+        self.logger = RunLogger(self.run_dir, quiet=quiet)
+        self.logger.components(self.pipeline.components, config)
+        if config.resume:
+            self._restore()
+
+    # ------------------------------------------------------------------------------------------- state
+    def _payload(self) -> dict[str, Any]:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "rng": {"torch": torch.get_rng_state(), "data": self.datamanager.generator.get_state(),
+                    "jitter": self.jitter.get_state()},
+            "trainer": {"train_seconds": self.train_seconds, "reset_step": self.reset_step,
+                        "nonfinite_total": self.nonfinite_total, "method": self.config.method_name},
+        }
+
+    def save(self) -> Path:
+        t0 = time.perf_counter()
+        self.last_checkpoint = ckpt.save_checkpoint(self.run_dir, self.step, self._payload(),
+                                                    self.config.keep_checkpoints)
+        self.logger.event(self.step, f"checkpoint {self.last_checkpoint.name} ({time.perf_counter() - t0:.2f} s)")
+        return self.last_checkpoint
+
+    def _restore(self) -> None:
+        path = ckpt.latest_checkpoint(self.run_dir)
+        if path is None:
+            self.logger.event(0, "--resume: no checkpoint yet, starting from step 0")
+            return
+        data = ckpt.load_checkpoint(path, map_location=self.device)
+        ckpt.load_model_state(self.model, data["model"])
+        self.optimizer = build_optimizer(self.config.optim, self.model.param_groups())
+        self.optimizer.load_state_dict(data["optimizer"])
+        torch.set_rng_state(data["rng"]["torch"].cpu())
+        self.datamanager.generator.set_state(data["rng"]["data"].cpu())
+        self.jitter.set_state(data["rng"]["jitter"].cpu())
+        self.step = int(data["step"])
+        tr = data["trainer"]
+        self.train_seconds = float(tr["train_seconds"])
+        self.reset_step = int(tr["reset_step"])
+        self.nonfinite_total = int(tr["nonfinite_total"])
+        self.last_checkpoint = path
+        self.logger.event(self.step, f"resumed from {path.name}")
+
+    # ------------------------------------------------------------------------------------------- loop
+    def _grads_finite(self) -> bool:
+        grads = [p.grad for g in self.optimizer.param_groups for p in g["params"] if p.grad is not None]
+        if not grads:
+            return True
+        norms = torch._foreach_norm(grads)
+        return bool(torch.isfinite(torch.stack(norms)).all())
+
+    def train_step(self) -> dict[str, float] | None:
+        """One optimisation step; returns its scalars, or None if it was skipped as non-finite."""
+        cfg = self.config
+        events = self.model.before_step(self.step)
+        if "params" in events:
+            self.optimizer = build_optimizer(cfg.optim, self.model.param_groups())
+            self.reset_step = self.step
+        for e in events:
+            if e != "params":
+                self.logger.event(self.step, e)
+        scale = lr_scale(cfg.optim, self.step, cfg.max_steps, self.reset_step)
+        set_lr(self.optimizer, scale)
+        batch = self.datamanager.next_batch(self.step)
+        out = self.model(batch)
+        losses = self.model.losses(out, batch, scale)
+        loss = sum(losses.values())
+        if self.step in cfg.inject_nonfinite_steps:
+            loss = loss * float("nan")
+        self.optimizer.zero_grad(set_to_none=True)
+        ok = bool(torch.isfinite(loss))
+        if ok:
+            loss.backward()
+            ok = self._grads_finite()
+        if not ok:
+            self.optimizer.zero_grad(set_to_none=True)
+            self.nonfinite_total += 1
+            self.nonfinite_run += 1
+            self.logger.event(self.step, f"non-finite loss or gradient: step skipped "
+                                         f"({self.nonfinite_run} in a row, {self.nonfinite_total} in total)")
+            if self.nonfinite_run >= cfg.max_nonfinite_steps:
+                last = self.last_checkpoint.name if self.last_checkpoint else "none written yet"
+                raise TrainingDiverged(
+                    f"training diverged: {self.nonfinite_run} consecutive non-finite steps at step {self.step}; "
+                    f"last good checkpoint: {last}")
+            return None
+        self.nonfinite_run = 0
+        if cfg.optim.max_grad_norm > 0:
+            torch.nn.utils.clip_grad_norm_([p for g in self.optimizer.param_groups for p in g["params"]],
+                                           cfg.optim.max_grad_norm)
+        self.optimizer.step()
+        mse = float(losses["mse"].detach())
+        return {"loss": float(loss.detach()), "mse": mse, "train_psnr": -10 * math.log10(max(mse, 1e-12)),
+                "lr_scale": scale, "samples": float(out["num_samples"]),
+                **{f"loss_{k}": float(v.detach()) for k, v in losses.items() if k != "mse"}}
+
+    @torch.no_grad()
+    def evaluate_psnr(self, n_images: int | None = None) -> float | None:
+        """Mean PSNR over ``n_images`` evenly spaced test images (all when None)."""
+        dm = self.datamanager
+        total = dm.num_eval_images()
+        if total == 0:
+            return None
+        n = total if n_images is None else min(n_images, total)
+        ids = sorted({round(i * (total - 1) / max(n - 1, 1)) for i in range(n)})
+        self.model.eval()
+        vals = []
+        for i in ids:
+            rays, gt = dm.eval_image(i)
+            pred = self.model.render(rays, chunk=self.config.eval_chunk)["rgb"].view(gt.shape).clamp(0, 1)
+            vals.append(float(psnr(pred.cpu(), gt)))
+        self.model.train()
+        finite = [v for v in vals if math.isfinite(v)]
+        return sum(finite) / len(finite) if finite else None
+
+    def train(self) -> Path:
+        """Train to ``max_steps``; returns the run folder."""
+        cfg = self.config
+        with _signals() as stop, self.logger.progress(cfg.max_steps, self.step) as bar:
+            while self.step < cfg.max_steps:
+                if stop:
+                    path = self.save()
+                    raise Interrupted(stop[0], path)
+                t0 = time.perf_counter()
+                scalars = self.train_step()
+                if self.device.type == "cuda":
+                    torch.cuda.synchronize()
+                dt = time.perf_counter() - t0
+                self.train_seconds += dt
+                self.step += 1
+                if scalars is not None:
+                    scalars["rays_per_sec"] = cfg.datamanager.batch_size / max(dt, 1e-9)
+                    bar.update(self.step, scalars)
+                    if self.step % cfg.log_every == 0 or self.step == cfg.max_steps:
+                        extra = {}
+                        if cfg.eval_every and self.step % cfg.eval_every == 0 and self.step != cfg.max_steps:
+                            extra["test_psnr"] = self.evaluate_psnr(cfg.eval_images)
+                        self.logger.scalars(self.step, self.train_seconds, {**scalars, **self.model.stats(), **extra})
+                if self.on_step is not None:
+                    self.on_step(self, self.step)
+                if self.step % cfg.checkpoint_every == 0 and self.step != cfg.max_steps:
+                    self.save()
+        self.save()
+        final = self.evaluate_psnr(cfg.eval_images)
+        self.logger.scalars(self.step, self.train_seconds, {"test_psnr": final, "final": 1.0})
+        self.logger.close()
+        return self.run_dir
+
+
+@contextlib.contextmanager
+def _signals() -> Iterator[list[int]]:
+    """Turn SIGINT / SIGTERM into a flag checked between steps (so a checkpoint is saved before exiting)."""
+    received: list[int] = []
+    handler = lambda signum, frame: received.append(signum)  # noqa: E731
+    old = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            old[s] = signal.signal(s, handler)
+    except ValueError:  # not in the main thread: leave signals alone
+        pass
+    try:
+        yield received
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

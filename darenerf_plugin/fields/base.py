@@ -1,0 +1,81 @@
+"""The field interface: density and colour at normalised points, plus the hooks the pipeline calls."""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from typing import Any
+
+from jaxtyping import Float
+from torch import Tensor, nn
+
+from darenerf_plugin.configs.base import InstantiateConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldContext:
+    """What the pipeline tells a field about the scene when building it.
+
+    Attributes:
+        dynamic: the scene has times; the field must model time (time planes only when this is True).
+        num_times: distinct training times.
+        grid_reso: initial (X, Y, Z) voxel resolution of the coarse-to-fine schedule.
+        time_reso: initial time resolution (dynamic scenes).
+    """
+
+    dynamic: bool
+    num_times: int
+    grid_reso: tuple[int, int, int]
+    time_reso: int
+
+
+@dataclasses.dataclass
+class FieldConfig(InstantiateConfig):
+    """Base config of fields."""
+
+
+class Field(nn.Module, abc.ABC):
+    """A radiance field over the normalised scene box [-1, 1]^3 (and time in [-1, 1] for dynamic scenes).
+
+    The pipeline calls :meth:`prepare` once per step (or per rendered image), then :meth:`density` and
+    :meth:`color` on compacted sample lists with the state it returned (e.g. planes decoded once).
+    """
+
+    def __init__(self, config: FieldConfig, context: FieldContext):
+        super().__init__()
+        self.config = config
+        self.context = context
+
+    def prepare(self) -> Any:
+        """Per-step state shared by all density/colour calls of the step (default: none)."""
+        return None
+
+    @abc.abstractmethod
+    def density(self, state: Any, x: Float[Tensor, "p 3"], t: Float[Tensor, "p 1"] | None) -> Float[Tensor, " p"]:
+        """Volume density sigma >= 0 at normalised points ``x`` (and times ``t`` in [-1, 1])."""
+
+    @abc.abstractmethod
+    def color(
+        self, state: Any, x: Float[Tensor, "p 3"], t: Float[Tensor, "p 1"] | None, d: Float[Tensor, "p 3"]
+    ) -> Float[Tensor, "p 3"]:
+        """RGB in [0, 1] at points ``x`` seen along unit directions ``d``."""
+
+    @abc.abstractmethod
+    def param_groups(self) -> dict[str, list[nn.Parameter]]:
+        """Parameters per optimiser group: ``"grid"`` (planes, coefficients, masks) and ``"net"`` (MLPs, bases)."""
+
+    def losses(self, state: Any, scale: float) -> dict[str, Tensor]:
+        """Weighted regularisers (TV, L1, mask ...); ``scale`` is the current learning-rate decay factor."""
+        return {}
+
+    def resample(self, reso: tuple[int, int, int], time_reso: int, crop: Tensor | None = None) -> bool:
+        """Resample to a new voxel (and time) resolution; ``crop`` is the new box in old normalised coordinates
+        ((2, 3) in [-1, 1]) when the scene box shrinks. Returns True if parameters were replaced."""
+        return False
+
+    def on_occupancy_update(self, count: int) -> None:
+        """Called after the n-th occupancy-grid update (TensoRF lowers its L1 weight after the first)."""
+
+    def stats(self) -> dict[str, float]:
+        """Scalars worth logging."""
+        return {}

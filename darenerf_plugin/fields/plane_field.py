@@ -1,0 +1,253 @@
+"""The paired-plane field shared by HexPlane, TensoRF-VM and DaReNeRF.
+
+Three pairs k = 1..3, each a spatial plane P_k over two axes times a *partner* over the remaining axis v_k:
+
+=====  =============  ==========  =================================================================
+ k     plane axes     partner     dynamic scene (HexPlane)            static scene (TensoRF VM)
+=====  =============  ==========  =================================================================
+ 1     XY             Z           ZT plane (G_z x T), sampled (t, z)   Z line (G_z x 1)
+ 2     XZ             Y           YT plane (G_y x T), sampled (t, y)   Y line (G_y x 1)
+ 3     YZ             X           XT plane (G_x x T), sampled (t, x)   X line (G_x x 1)
+=====  =============  ==========  =================================================================
+
+A TensoRF line is a HexPlane time plane of width 1, so one class serves both; whether the partners have a time
+axis is decided by the scene (``FieldContext.dynamic``): time planes only when the scene has times.
+
+Fusion (HexPlane "multiply, then concat"): f_k = P_k(u_k) * Q_k(v_k, t); density = sum_k <w_k, f_k> (w_k learned
+and initialised to 1 as in HexPlane_Slim, or fixed to 1 as TensoRF's plain sum), then softplus(. + shift) or relu;
+appearance = V^RF . concat_k f_k (a bias-free linear map to ``app_dim``), decoded by the colour MLP.
+
+How the 2-D planes are stored is the job of the plane parameterisation (``planes``): a dense grid for the
+baselines, DTCWT coefficients for DaReNeRF. All 2-D planes of the field (12 for a dynamic scene, 6 for a static
+one) live in one parameterisation, so they are decoded together, once per step. Lines are always dense (a 1-D
+signal has no 2-D wavelet transform; DaReNeRF's static variant keeps TensoRF's lines, method-spec 2.4).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from jaxtyping import Float
+from torch import Tensor, nn
+
+from darenerf_plugin.configs.base import builds
+from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext
+from darenerf_plugin.fields.mlp import ColorMLP, ColorMLPConfig
+from darenerf_plugin.kernels.plane_sampling import sample_planes
+from darenerf_plugin.kernels.regularizers import total_variation
+from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig
+from darenerf_plugin.planes.dense import DensePlaneConfig, DensePlanes
+
+# (width axis, height axis) of each spatial plane and the partner axis (HexPlane/TensoRF matMode / vecMode)
+PLANE_AXES = ((0, 1), (0, 2), (1, 2))
+PARTNER_AXES = (2, 1, 0)
+GROUPS = ("density", "app")
+
+
+@dataclasses.dataclass
+class PlaneFieldConfig(FieldConfig):
+    """Paired-plane field: HexPlane on dynamic scenes, TensoRF VM on static ones."""
+
+    planes: PlaneParamConfig = dataclasses.field(default_factory=DensePlaneConfig)
+    """How the 2-D planes are stored: the dense grid (HexPlane / TensoRF) or DTCWT coefficients (DaReNeRF)."""
+    density_components: tuple[int, int, int] = (24, 24, 24)
+    """Density components R^sigma per pair (HexPlane D-NeRF / supplementary E: 24; TensoRF VM-192: 16)."""
+    app_components: tuple[int, int, int] = (48, 48, 48)
+    """Appearance components R^c per pair (48 for HexPlane and VM-192; VM-96 uses (48, 12, 12))."""
+    app_dim: int = 27
+    """Output width of the appearance basis V^RF (the colour MLP's feature input)."""
+    density_basis: Literal["learned", "sum"] = "learned"
+    """Density from the fused features: learned per-component weights initialised to 1 (HexPlane_Slim) or a plain
+    sum (TensoRF)."""
+    density_activation: Literal["softplus", "relu"] = "softplus"
+    """softplus(feature + shift) (TensoRF, HexPlane D-NeRF) or relu (HexPlane Plenoptic, TensoRF LLFF)."""
+    density_shift: float = -10.0
+    """Shift added before the softplus (TensoRF / HexPlane: -10, so empty space starts near zero density)."""
+    init_scale: float = 0.1
+    """Initial planes are init_scale * N(0, 1) + init_shift (TensoRF and HexPlane_Slim: 0.1, 0)."""
+    init_shift: float = 0.0
+    """See init_scale."""
+    tv_spatial: float = 0.0
+    """TV weight on the spatial planes (density and appearance; supplementary E.1: 1e-5 on Plenoptic)."""
+    tv_temporal: float = 0.0
+    """TV weight on the spatio-temporal planes (supplementary E.1: 2e-5) or, for static scenes, on the lines."""
+    tv_time_axis_ratio: float = 2.0
+    """Extra factor on the time-axis differences of spatio-temporal planes (HexPlane's TV_t_s_ratio = 2)."""
+    tv_decay_with_lr: bool = True
+    """Multiply the TV weights by the current learning-rate decay factor (HexPlane does)."""
+    l1_density: float = 0.0
+    """L1 weight on the density planes and partners (TensoRF: 8e-5 until the first occupancy update)."""
+    l1_density_after_occupancy: float = 0.0
+    """L1 weight after the first occupancy update (TensoRF: 4e-5)."""
+    mlp: ColorMLPConfig = dataclasses.field(default_factory=ColorMLPConfig)
+    """Colour MLP."""
+
+
+@dataclasses.dataclass
+class PlaneFieldState:
+    """Decoded planes of one step: ``planes[group][k]`` and ``partners[group][k]`` are (1, C, H, W)."""
+
+    planes: dict[str, list[Tensor]]
+    partners: dict[str, list[Tensor]]
+
+
+@builds(PlaneFieldConfig)
+class PlaneField(Field):
+    config: PlaneFieldConfig
+
+    def __init__(self, config: PlaneFieldConfig, context: FieldContext):
+        super().__init__(config, context)
+        self.dynamic = context.dynamic
+        reso, time_reso = self._round(context.grid_reso, context.time_reso)
+        comps = {"density": config.density_components, "app": config.app_components}
+        init_2d, init_lines = [], []
+        for g in GROUPS:
+            for k in range(3):
+                init_2d.append(self._init_plane(comps[g][k], self._plane_hw(k, reso)))
+        for g in GROUPS:
+            for k in range(3):
+                init = self._init_plane(comps[g][k], self._partner_hw(k, reso, time_reso))
+                (init_2d if self.dynamic else init_lines).append(init)
+        self.planes: PlaneParam = config.planes.setup(init_planes=init_2d)
+        # lines are 1-D signals: always dense (only used for static scenes)
+        self.lines = DensePlanes(DensePlaneConfig(), init_lines) if init_lines else None
+        self.register_buffer("reso", torch.tensor(reso, dtype=torch.long))
+        self.register_buffer("time_reso", torch.tensor(time_reso, dtype=torch.long))
+        if config.density_basis == "learned":
+            self.density_weights = nn.ParameterList([nn.Parameter(torch.ones(c)) for c in config.density_components])
+        else:
+            self.density_weights = None
+        self.app_basis = nn.Linear(sum(config.app_components), config.app_dim, bias=False)
+        self.mlp = ColorMLP(config.mlp, config.app_dim)
+        self.register_buffer("occupancy_updates", torch.tensor(0, dtype=torch.long))
+
+    # ----------------------------------------------------------------------------------------------- shapes
+    def _round(self, reso: tuple[int, int, int], time_reso: int) -> tuple[tuple[int, int, int], int]:
+        r = tuple(self.config.planes.round_size(int(n)) for n in reso)
+        t = self.config.planes.round_size(int(time_reso)) if self.dynamic else 1
+        return r, t  # type: ignore[return-value]
+
+    @staticmethod
+    def _plane_hw(k: int, reso: tuple[int, ...]) -> tuple[int, int]:
+        a, b = PLANE_AXES[k]
+        return reso[b], reso[a]
+
+    def _partner_hw(self, k: int, reso: tuple[int, ...], time_reso: int) -> tuple[int, int]:
+        return reso[PARTNER_AXES[k]], (time_reso if self.dynamic else 1)
+
+    def _init_plane(self, channels: int, hw: tuple[int, int]) -> Tensor:
+        return self.config.init_scale * torch.randn(1, channels, *hw) + self.config.init_shift
+
+    # ----------------------------------------------------------------------------------------------- state
+    def prepare(self) -> PlaneFieldState:
+        decoded = self.planes.planes()
+        planes = {g: decoded[3 * i: 3 * i + 3] for i, g in enumerate(GROUPS)}
+        if self.dynamic:
+            partners = {g: decoded[6 + 3 * i: 9 + 3 * i] for i, g in enumerate(GROUPS)}
+        else:
+            assert self.lines is not None
+            lines = self.lines.planes()
+            partners = {g: lines[3 * i: 3 * i + 3] for i, g in enumerate(GROUPS)}
+        return PlaneFieldState(planes, partners)
+
+    def _fused(self, state: PlaneFieldState, group: str, x: Tensor, t: Tensor | None) -> list[Tensor]:
+        """f_k = P_k(u_k) * Q_k(v_k, t) for k = 1..3, each (P, R_k)."""
+        tcoord = t[:, 0] if (self.dynamic and t is not None) else torch.zeros_like(x[:, 0])
+        coords_p = [torch.stack([x[:, a], x[:, b]], -1) for a, b in PLANE_AXES]
+        coords_q = [torch.stack([tcoord, x[:, v]], -1) for v in PARTNER_AXES]
+        tensors = state.planes[group] + state.partners[group]
+        feats = _sample_grouped(tensors, coords_p + coords_q)
+        return [feats[k] * feats[3 + k] for k in range(3)]
+
+    def density(self, state: PlaneFieldState, x: Tensor, t: Tensor | None) -> Tensor:
+        fused = self._fused(state, "density", x, t)
+        if self.density_weights is not None:
+            raw = sum(f @ w for f, w in zip(fused, self.density_weights))
+        else:
+            raw = sum(f.sum(-1) for f in fused)
+        if self.config.density_activation == "softplus":
+            return F.softplus(raw + self.config.density_shift)
+        return F.relu(raw)
+
+    def color(self, state: PlaneFieldState, x: Tensor, t: Tensor | None, d: Tensor) -> Tensor:
+        feat = self.app_basis(torch.cat(self._fused(state, "app", x, t), dim=-1))
+        return self.mlp(feat, d)
+
+    # ----------------------------------------------------------------------------------------------- training
+    def param_groups(self) -> dict[str, list[nn.Parameter]]:
+        grid = list(self.planes.parameters()) + (list(self.lines.parameters()) if self.lines is not None else [])
+        net = list(self.app_basis.parameters()) + list(self.mlp.parameters())
+        if self.density_weights is not None:
+            net += list(self.density_weights)
+        return {"grid": grid, "net": net}
+
+    def losses(self, state: PlaneFieldState, scale: float) -> dict[str, Tensor]:
+        cfg = self.config
+        out: dict[str, Tensor] = {}
+        tv_scale = scale if cfg.tv_decay_with_lr else 1.0
+        if cfg.tv_spatial > 0:
+            out["tv_spatial"] = cfg.tv_spatial * tv_scale * sum(
+                total_variation(p) for g in GROUPS for p in state.planes[g])
+        if cfg.tv_temporal > 0:
+            out["tv_temporal"] = cfg.tv_temporal * tv_scale * sum(
+                total_variation(q, cfg.tv_time_axis_ratio) for g in GROUPS for q in state.partners[g])
+        l1 = cfg.l1_density if int(self.occupancy_updates) == 0 else cfg.l1_density_after_occupancy
+        if l1 > 0:
+            out["l1_density"] = l1 * sum(
+                p.abs().mean() for p in state.planes["density"] + state.partners["density"])
+        out.update(self.planes.losses())
+        return out
+
+    def on_occupancy_update(self, count: int) -> None:
+        self.occupancy_updates.fill_(count)
+
+    @torch.no_grad()
+    def resample(self, reso: tuple[int, int, int], time_reso: int, crop: Tensor | None = None) -> bool:
+        reso, time_reso = self._round(reso, time_reso)
+        if crop is None and tuple(self.reso.tolist()) == reso and int(self.time_reso) == time_reso:
+            return False
+        lo = crop[0].tolist() if crop is not None else [-1.0] * 3
+        hi = crop[1].tolist() if crop is not None else [1.0] * 3
+        state = self.prepare()
+        axes = lambda n, i: torch.linspace(lo[i], hi[i], n)  # noqa: E731
+        new_2d, new_lines = [], []
+        for g in GROUPS:
+            for k, (a, b) in enumerate(PLANE_AXES):
+                new_2d.append(_resample(state.planes[g][k], axes(reso[a], a), axes(reso[b], b)))
+        for g in GROUPS:
+            for k, v in enumerate(PARTNER_AXES):
+                tx = torch.linspace(-1, 1, time_reso) if self.dynamic else torch.zeros(1)
+                (new_2d if self.dynamic else new_lines).append(_resample(state.partners[g][k], tx, axes(reso[v], v)))
+        self.planes.set_planes(new_2d)
+        if self.lines is not None:
+            self.lines.set_planes(new_lines)
+        self.reso.copy_(torch.tensor(reso))
+        self.time_reso.fill_(time_reso)
+        return True
+
+    def stats(self) -> dict[str, float]:
+        return self.planes.stats()
+
+
+def _resample(plane: Tensor, xs: Tensor, ys: Tensor) -> Tensor:
+    """Sample a (1, C, H, W) plane on the grid xs (new width positions) x ys (new height positions), both in the
+    plane's normalised coordinates; with xs, ys = linspace(-1, 1) this is F.interpolate(align_corners=True)."""
+    gy, gx = torch.meshgrid(ys.to(plane), xs.to(plane), indexing="ij")
+    grid = torch.stack([gx, gy], -1)[None]
+    return F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=True)
+
+
+def _sample_grouped(planes: list[Tensor], coords: list[Tensor]) -> list[Tensor]:
+    """Sample each plane at its coordinates, batching planes with equal channel counts into one call."""
+    out: list[Tensor | None] = [None] * len(planes)
+    by_c: dict[int, list[int]] = {}
+    for i, p in enumerate(planes):
+        by_c.setdefault(p.shape[1], []).append(i)
+    for idx in by_c.values():
+        res = sample_planes([planes[i] for i in idx], [coords[i] for i in idx])
+        for j, i in enumerate(idx):
+            out[i] = res[j]
+    return out  # type: ignore[return-value]

@@ -1,0 +1,126 @@
+"""Ray geometry: pixel rays, lens undistortion, ray/box clipping and the NDC warp (pure tensor functions)."""
+
+from __future__ import annotations
+
+import torch
+from jaxtyping import Bool, Float
+from torch import Tensor
+
+
+def undistort_points(
+    xd: Float[Tensor, " r"], yd: Float[Tensor, " r"], dist: Float[Tensor, "r 4"], iterations: int = 20
+) -> tuple[Tensor, Tensor]:
+    """Invert the OpenCV radial-tangential model (k1, k2, p1, p2) on normalised image coordinates.
+
+    Fixed-point iteration as in OpenCV's ``cvUndistortPoints``: x = (xd - dx(x)) / radial(x). Converges for the
+    mild distortion of photographs (|k1| r^2 well below 1); 20 iterations give < 1e-7 px residuals there.
+    """
+    k1, k2, p1, p2 = dist.unbind(-1)
+    x, y = xd.clone(), yd.clone()
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 * r2
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x = (xd - dx) / radial
+        y = (yd - dy) / radial
+    return x, y
+
+
+def pixel_rays(
+    c2w: Float[Tensor, "r 3 4"],
+    fx: Float[Tensor, " r"],
+    fy: Float[Tensor, " r"],
+    cx: Float[Tensor, " r"],
+    cy: Float[Tensor, " r"],
+    cols: Tensor,
+    rows: Tensor,
+    distortion: Float[Tensor, "r 4"] | None = None,
+) -> tuple[Float[Tensor, "r 3"], Float[Tensor, "r 3"]]:
+    """Rays through pixel centres.
+
+    Pixel (col u, row v) covers [u, u+1) x [v, v+1), so its centre is (u + 0.5, v + 0.5) (nerfstudio, HexPlane and
+    K-Planes use centres; original NeRF used corners). The camera-space direction is ((x - cx)/fx, -(y - cy)/fy,
+    -1) in OpenGL axes (y up, looking down -z).
+
+    Returns:
+        origins (R, 3) and unit directions (R, 3) in world space.
+    """
+    x = (cols.to(fx.dtype) + 0.5 - cx) / fx
+    y = (rows.to(fx.dtype) + 0.5 - cy) / fy
+    if distortion is not None:
+        x, y = undistort_points(x, y, distortion.to(fx.dtype))
+    d_cam = torch.stack([x, -y, -torch.ones_like(x)], dim=-1)
+    d = torch.einsum("rij,rj->ri", c2w[:, :3, :3], d_cam)
+    d = d / torch.linalg.norm(d, dim=-1, keepdim=True)
+    return c2w[:, :3, 3].expand_as(d).contiguous(), d
+
+
+def ray_box_intersect(
+    origins: Float[Tensor, "r 3"],
+    dirs: Float[Tensor, "r 3"],
+    aabb: Float[Tensor, "2 3"],
+    near: float,
+    far: float,
+) -> tuple[Float[Tensor, " r"], Float[Tensor, " r"], Bool[Tensor, " r"]]:
+    """Clip rays to an axis-aligned box (slab method) and to [near, far].
+
+    Direction components that are exactly zero are handled without producing NaN: such a ray is inside the slab of
+    that axis for every t if its origin is, and never otherwise. Rays that start inside the box get t_min = near.
+
+    Returns:
+        t_min, t_max (R,) and ``hit`` (R,): True where the clipped interval is non-empty. For missed rays
+        t_min = t_max (an empty interval), so downstream sampling produces no valid samples.
+    """
+    lo, hi = aabb[0], aabb[1]
+    zero = dirs == 0
+    safe = torch.where(zero, torch.ones_like(dirs), dirs)
+    t0 = (lo - origins) / safe
+    t1 = (hi - origins) / safe
+    tn = torch.minimum(t0, t1)
+    tf = torch.maximum(t0, t1)
+    inside = (origins >= lo) & (origins <= hi)
+    big = torch.finfo(dirs.dtype).max
+    tn = torch.where(zero, torch.where(inside, torch.full_like(tn, -big), torch.full_like(tn, big)), tn)
+    tf = torch.where(zero, torch.where(inside, torch.full_like(tf, big), torch.full_like(tf, -big)), tf)
+    t_min = tn.amax(dim=-1).clamp(min=near)
+    t_max = tf.amin(dim=-1).clamp(max=far)
+    hit = t_max > t_min
+    t_max = torch.where(hit, t_max, t_min)
+    return t_min, t_max, hit
+
+
+def ndc_rays(
+    origins: Float[Tensor, "r 3"],
+    dirs: Float[Tensor, "r 3"],
+    width: float,
+    height: float,
+    focal: float,
+    near: float = 1.0,
+) -> tuple[Float[Tensor, "r 3"], Float[Tensor, "r 3"]]:
+    """Warp rays of a forward-facing capture into normalised device coordinates (Mildenhall et al., NeRF App. C).
+
+    The world must be camera-aligned (the cameras look down -z after LLFF recentring). Each origin is first moved
+    to the near plane z = -near, then
+
+        o' = (-(2f/W) o_x/o_z, -(2f/H) o_y/o_z, 1 + 2 near / o_z)
+        d' = (-(2f/W)(d_x/d_z - o_x/o_z), -(2f/H)(d_y/d_z - o_y/o_z), -2 near / o_z)
+
+    so that t in [0, 1] along d' spans depth from the near plane to infinity (z_ndc from -1 to 1). The NDC
+    direction is left unnormalised, as NeRF, TensoRF and HexPlane do, so t in [0, 1] is the whole frustum.
+
+    Rays parallel to the image plane (d_z = 0) never reach the near plane; their direction z is clamped to a tiny
+    negative value so the output stays finite (they map far outside the NDC cube and get no samples).
+    """
+    dz = torch.where(dirs[:, 2].abs() < 1e-9, torch.full_like(dirs[:, 2], -1e-9), dirs[:, 2])
+    t = -(near + origins[:, 2]) / dz
+    o = origins + t[:, None] * dirs
+    oz = o[:, 2]
+    oz = torch.where(oz.abs() < 1e-9, torch.full_like(oz, -1e-9), oz)
+    o0 = -1.0 / (width / (2.0 * focal)) * o[:, 0] / oz
+    o1 = -1.0 / (height / (2.0 * focal)) * o[:, 1] / oz
+    o2 = 1.0 + 2.0 * near / oz
+    d0 = -1.0 / (width / (2.0 * focal)) * (dirs[:, 0] / dz - o[:, 0] / oz)
+    d1 = -1.0 / (height / (2.0 * focal)) * (dirs[:, 1] / dz - o[:, 1] / oz)
+    d2 = -2.0 * near / oz
+    return torch.stack([o0, o1, o2], -1), torch.stack([d0, d1, d2], -1)

@@ -1,0 +1,288 @@
+"""The grid radiance model of TensoRF / HexPlane / DaReNeRF: box-clipped stratified sampling, an occupancy grid
+that skips empty space, a field, and volume rendering.
+
+Per batch: clip rays to the scene box; place samples every ``step_ratio`` voxels with a per-ray random offset;
+drop samples in empty voxels; evaluate density on the surviving samples only; compute weights; evaluate colour
+only where the weight exceeds ``weight_threshold`` (TensoRF / HexPlane's ``rayMarch_weight_thres`` = 1e-4); composite.
+The coarse-to-fine schedule (grid upsampling, occupancy updates, box shrinking) runs in :meth:`before_step`; it is
+a pure function of the step, so a resumed run replays nothing and only reloads the stored state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from darenerf_plugin.configs.base import builds
+from darenerf_plugin.data.batch import RayBatch
+from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext
+from darenerf_plugin.fields.plane_field import PlaneFieldConfig
+from darenerf_plugin.kernels.rays import ray_box_intersect
+from darenerf_plugin.kernels.sampling import samples_for_box, stratified_samples
+from darenerf_plugin.kernels.volume import composite, render_weights
+from darenerf_plugin.models.base import Model, ModelConfig, ModelContext
+from darenerf_plugin.models.occupancy import OccupancyGrid
+
+
+@dataclasses.dataclass
+class GridScheduleConfig:
+    """Coarse-to-fine resolution schedule (TensoRF's N_voxel list, HexPlane's time grid)."""
+
+    init_voxels: int = 128**3
+    """Voxel count of the initial grid (the per-axis resolution follows the box's aspect ratio)."""
+    final_voxels: int = 300**3
+    """Voxel count after the last upsampling (log-spaced in between, as TensoRF and HexPlane)."""
+    upsample_steps: tuple[int, ...] = (2000, 3000, 4000, 5500, 7000)
+    """Steps at which the grid is upsampled."""
+    time_init: int = 16
+    """Initial time resolution of the spatio-temporal planes (dynamic scenes)."""
+    time_final: int = 24
+    """Final time resolution (HexPlane D-NeRF: 16 -> 24, about a quarter to a half of the frame count)."""
+
+
+@dataclasses.dataclass
+class OccupancyConfig:
+    """Occupancy (alpha-mask / emptiness) grid."""
+
+    update_steps: tuple[int, ...] = (2000, 4000)
+    """Steps at which the grid is recomputed (TensoRF: alpha masks; HexPlane: emptiness voxels)."""
+    max_reso: int = 256
+    """Per-axis cap of the occupancy resolution (it follows the model grid below that)."""
+    threshold: float = 1e-4
+    """Opacity above which a voxel counts as occupied (TensoRF alpha_mask_thre)."""
+    num_times: int = 8
+    """Dynamic scenes: the density is maximised over this many evenly spaced times."""
+    shrink_box: bool = True
+    """At the first update, shrink the scene box to the occupied voxels (TensoRF does; not for NDC scenes)."""
+
+
+@dataclasses.dataclass
+class RadianceModelConfig(ModelConfig):
+    """Grid radiance model: sampler, occupancy grid, field and volume renderer."""
+
+    field: FieldConfig = dataclasses.field(default_factory=PlaneFieldConfig)
+    """The radiance field (its ``planes`` field picks the plane parameterisation)."""
+    grid: GridScheduleConfig = dataclasses.field(default_factory=GridScheduleConfig)
+    """Coarse-to-fine grid schedule."""
+    occupancy: OccupancyConfig = dataclasses.field(default_factory=OccupancyConfig)
+    """Empty-space skipping."""
+    step_ratio: float = 0.5
+    """Sampling step in voxels (TensoRF: 0.5)."""
+    max_samples: int = 1_000_000
+    """Cap on samples per ray (TensoRF's nSamples); the count otherwise covers the box diagonal."""
+    ndc_samples: int = 0
+    """Samples per ray in NDC scenes; 0 = follow the grid rule (diagonal / step), as HexPlane and TensoRF."""
+    distance_scale: float = 25.0
+    """Optical depth is sigma * delta * distance_scale (TensoRF / HexPlane: 25)."""
+    weight_threshold: float = 1e-4
+    """Colour is evaluated only at samples whose weight exceeds this."""
+    random_background: bool = False
+    """For images with alpha, composite on a random colour per ray while training (HexPlane's option; the papers'
+    default is the white background, which is also what evaluation uses)."""
+
+
+def voxels_to_reso(n_voxels: int, box: Tensor) -> tuple[int, int, int]:
+    """Per-axis resolution with cubic voxels and ``n_voxels`` in total (TensoRF's N_to_reso)."""
+    size = box[1] - box[0]
+    voxel = (size.prod() / n_voxels) ** (1.0 / 3.0)
+    return tuple(int(v) for v in (size / voxel).long().clamp(min=2).tolist())  # type: ignore[return-value]
+
+
+def log_schedule(start: int, end: int, n: int) -> list[int]:
+    """n values log-spaced from start (exclusive) to end (inclusive), rounded (TensoRF's N_voxel_list)."""
+    if n == 0:
+        return []
+    vals = torch.exp(torch.linspace(math.log(start), math.log(end), n + 1)).round().long()[1:]
+    return [int(v) for v in vals]
+
+
+@builds(RadianceModelConfig)
+class RadianceModel(Model):
+    config: RadianceModelConfig
+
+    def __init__(self, config: RadianceModelConfig, context: ModelContext):
+        super().__init__(config, context)
+        box = torch.tensor(context.scene_box, dtype=torch.float32)
+        if not bool((box[1] > box[0]).all()):
+            raise ValueError(f"scene box {context.scene_box} is empty")
+        self.register_buffer("aabb", box)
+        reso = voxels_to_reso(config.grid.init_voxels, box)
+        fctx = FieldContext(dynamic=context.dynamic, num_times=context.num_times, grid_reso=reso,
+                            time_reso=config.grid.time_init)
+        self.field: Field = config.field.setup(context=fctx)
+        self.occupancy = OccupancyGrid()
+        self.register_buffer("reso", torch.tensor(reso, dtype=torch.long))
+        g = config.grid
+        self._voxel_schedule = dict(zip(g.upsample_steps, log_schedule(g.init_voxels, g.final_voxels, len(g.upsample_steps))))
+        self._time_schedule = dict(zip(g.upsample_steps, log_schedule(g.time_init, g.time_final, len(g.upsample_steps))))
+        self._jitter_gen: torch.Generator | None = None
+        self._notes: list[dict[str, str]] = []
+
+    # ----------------------------------------------------------------------------------------------- schedule
+    def set_generator(self, gen: torch.Generator) -> None:
+        """The generator that draws sample jitter, on the model's device (the trainer checkpoints its state)."""
+        self._jitter_gen = gen
+
+    def current_voxels(self, step: int) -> int:
+        n = self.config.grid.init_voxels
+        for s, v in self._voxel_schedule.items():
+            if step >= s:
+                n = v
+        return n
+
+    def current_time_reso(self, step: int) -> int:
+        t = self.config.grid.time_init
+        for s, v in self._time_schedule.items():
+            if step >= s:
+                t = v
+        return t
+
+    def before_step(self, step: int) -> list[str]:
+        events: list[str] = []
+        occ = self.config.occupancy
+        if step in occ.update_steps:
+            events += self.update_occupancy(shrink=occ.shrink_box and not self.context.ndc and not self.occupancy.active,
+                                            step=step)
+        if step in self._voxel_schedule:
+            reso = voxels_to_reso(self._voxel_schedule[step], self.aabb)
+            if self.field.resample(reso, self._time_schedule[step]):
+                events.append("params")
+            self.reso.copy_(torch.tensor(reso))
+            events.append(f"upsample to {reso} x T={self._time_schedule[step]}")
+        return events
+
+    def _step_and_samples(self) -> tuple[float, int]:
+        box = self.aabb[1] - self.aabb[0]
+        if self.context.ndc and self.config.ndc_samples > 0:
+            n = self.config.ndc_samples
+            return (self.context.far - self.context.near) / n, n
+        step, n = samples_for_box(box, self.reso, self.config.step_ratio, self.config.max_samples)
+        if self.context.ndc:  # NDC: n samples spread evenly over t in [near, far] (TensoRF sample_ray_ndc)
+            return (self.context.far - self.context.near) / n, n
+        return step, n
+
+    @torch.no_grad()
+    def update_occupancy(self, shrink: bool, step: int) -> list[str]:
+        state = self.field.prepare()
+        reso = tuple(min(int(r), self.config.occupancy.max_reso) for r in self.reso.tolist())
+        times = torch.linspace(-1, 1, self.config.occupancy.num_times) if self.context.dynamic else None
+        world_step, _ = samples_for_box(self.aabb[1] - self.aabb[0], self.reso, self.config.step_ratio, 1 << 30)
+        ok = self.occupancy.update(lambda x, t: self.field.density(state, x, t), reso, world_step,
+                                   self.config.distance_scale, self.config.occupancy.threshold,
+                                   None if times is None else times.to(self.aabb.device))
+        if not ok:
+            return ["occupancy update skipped: no occupied voxel (kept the previous grid)"]
+        self.field.on_occupancy_update(int(self.occupancy.updates))
+        events = [f"occupancy grid {reso}: {float(self.occupancy.grid.float().mean()):.1%} occupied"]
+        if shrink:
+            bounds = self.occupancy.occupied_bounds()
+            assert bounds is not None
+            # pad by one occupancy voxel so the dilated surface stays inside
+            vox = 2.0 / (torch.tensor(reso, device=bounds.device, dtype=torch.float32) - 1)
+            crop = torch.stack([(bounds[0] - vox).clamp(min=-1), (bounds[1] + vox).clamp(max=1)])
+            size = self.aabb[1] - self.aabb[0]
+            new_box = torch.stack([self.aabb[0] + (crop[0] + 1) / 2 * size, self.aabb[0] + (crop[1] + 1) / 2 * size])
+            reso_new = voxels_to_reso(self.current_voxels(step), new_box)
+            if self.field.resample(reso_new, self.current_time_reso(step), crop=crop):
+                events.append("params")
+            self.aabb.copy_(new_box)
+            self.reso.copy_(torch.tensor(reso_new))
+            # the occupancy grid was computed over the old box: re-express it over the new one
+            self.occupancy.grid = _crop_grid(self.occupancy.grid, crop)
+            events.append(f"scene box shrunk to {[round(v, 3) for v in new_box.flatten().tolist()]}")
+        return events
+
+    # ----------------------------------------------------------------------------------------------- render
+    def param_groups(self) -> dict[str, list[nn.Parameter]]:
+        return self.field.param_groups()
+
+    def _normalize(self, pts: Tensor) -> Tensor:
+        return (pts - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) * 2 - 1
+
+    def forward(self, batch: RayBatch, jitter: bool = True) -> dict[str, Tensor]:
+        state = self.field.prepare()
+        o, d = batch.origins, batch.dirs
+        dnorm = torch.linalg.norm(d, dim=-1)
+        viewdirs = d / dnorm.clamp(min=1e-12)[:, None]
+        t_min, t_max, hit = ray_box_intersect(o, d, self.aabb, self.context.near, self.context.far)
+        step, n_samples = self._step_and_samples()
+        u = torch.rand(len(batch), generator=self._jitter_gen, device=o.device) if jitter else None
+        z, deltas, valid = stratified_samples(t_min, t_max, step, n_samples, u)
+        # only as many sample slots as the longest ray needs (saves work when the box is small)
+        n_used = int(valid.sum(-1).max()) if valid.numel() else 0
+        z, deltas, valid = z[:, :n_used], deltas[:, :n_used], valid[:, :n_used]
+        pts = o[:, None, :] + z[..., None] * d[:, None, :]
+        xn = self._normalize(pts)
+        if self.occupancy.active:
+            valid = valid & self.occupancy.query(xn)
+        times = None
+        if self.context.dynamic and batch.times is not None:
+            times = (batch.times * 2 - 1)[:, None].expand(-1, n_used)
+
+        sigma = torch.zeros_like(z)
+        if bool(valid.any()):
+            tv = times[valid][:, None] if times is not None else None
+            sigma = sigma.masked_scatter(valid, self.field.density(state, xn[valid], tv))
+        weights, _ = render_weights(sigma, deltas * dnorm[:, None] * self.config.distance_scale)
+        app = weights > self.config.weight_threshold
+        rgb = torch.zeros(*z.shape, 3, device=z.device, dtype=z.dtype)
+        if bool(app.any()):
+            ta = times[app][:, None] if times is not None else None
+            dirs = viewdirs[:, None, :].expand(-1, n_used, -1)[app]
+            rgb = rgb.masked_scatter(app[..., None], self.field.color(state, xn[app], ta, dirs))
+        color, acc, depth = composite(weights, rgb, z, batch.background)
+        return {"rgb": color, "accumulation": acc, "depth": depth, "_state": state,  # type: ignore[dict-item]
+                "num_samples": valid.sum()}
+
+    def losses(self, outputs: dict[str, Tensor], batch: RayBatch, lr_scale: float) -> dict[str, Tensor]:
+        assert batch.rgb is not None
+        out = {"mse": F.mse_loss(outputs["rgb"], batch.rgb)}
+        out.update(self.field.losses(outputs["_state"], lr_scale))
+        return out
+
+    @torch.no_grad()
+    def render(self, batch: RayBatch, chunk: int = 4096) -> dict[str, Tensor]:
+        outs: dict[str, list[Tensor]] = {"rgb": [], "accumulation": [], "depth": []}
+        for s in range(0, len(batch), chunk):
+            o = self.forward(batch.slice(s, s + chunk), jitter=False)
+            for k in outs:
+                outs[k].append(o[k])
+        return {k: torch.cat(v) for k, v in outs.items()}
+
+    def components(self) -> list[tuple[str, str, str]]:
+        occ = self.config.occupancy
+        g = self.config.grid
+        out = [("ray sampler", f"stratified, step {self.config.step_ratio} voxel, per-ray jitter",
+                "NDC: t in [0, 1]" if self.context.ndc else "clipped to the scene box")]
+        if occ.update_steps:
+            out.append(("occupancy grid", f"updates at {list(occ.update_steps)}",
+                        "box shrink at the first" if occ.shrink_box and not self.context.ndc else "no box shrink"))
+        if g.upsample_steps:
+            sched = log_schedule(g.init_voxels, g.final_voxels, len(g.upsample_steps))
+            t = f", time {g.time_init} -> {g.time_final}" if self.context.dynamic else ""
+            out.append(("grid schedule", f"{round(g.init_voxels ** (1 / 3))}^3 -> {round(sched[-1] ** (1 / 3))}^3{t}",
+                        f"upsampling at {list(g.upsample_steps)}"))
+        return out
+
+    def stats(self) -> dict[str, float]:
+        step, n = self._step_and_samples()
+        out = {"samples_per_ray": float(n), "reso": float(self.reso.prod()) ** (1 / 3)}
+        out.update(self.field.stats())
+        return out
+
+
+def _crop_grid(grid: Tensor, crop: Tensor) -> Tensor:
+    """Resample a boolean (X, Y, Z) grid to the sub-box ``crop`` ((2, 3) normalised), keeping its resolution."""
+    res = grid.shape
+    axes = [torch.linspace(float(crop[0, i]), float(crop[1, i]), res[i], device=grid.device) for i in range(3)]
+    pts = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1)
+    idx = ((pts + 1) * 0.5 * (torch.tensor(res, device=grid.device) - 1)).round().long()
+    for i in range(3):
+        idx[..., i] = idx[..., i].clamp(0, res[i] - 1)
+    # dilate by one voxel so that nearest-neighbour resampling cannot open holes
+    g = F.max_pool3d(grid.float()[None, None], kernel_size=3, padding=1, stride=1)[0, 0] > 0
+    return g[idx[..., 0], idx[..., 1], idx[..., 2]]

@@ -1,0 +1,68 @@
+"""File helpers: atomic writes and dataset path confinement."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable, IO
+
+from darenerf_plugin.errors import DataError
+
+
+def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Write a file so that readers see either the old or the complete new content, never a torn file.
+
+    The data go to a temporary file in the same folder, are flushed and fsync'ed, and the file is renamed over
+    ``path`` (``os.replace`` is atomic on POSIX and Windows). A crash at any point leaves ``path`` untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    try:  # make the rename itself durable
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except OSError:
+        pass
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Atomically write ``text`` (UTF-8) to ``path``."""
+    atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
+
+
+def confined_path(root: Path, relative: str, source: Path, field: str) -> Path:
+    """Resolve ``relative`` inside the dataset folder ``root``, refusing paths that leave it.
+
+    Args:
+        root: the dataset folder.
+        relative: a path read from a dataset file (e.g. a ``file_path`` in transforms.json).
+        source: the file the path was read from (for the error message).
+        field: the field that held it (for the error message).
+
+    Raises:
+        DataError: for absolute paths or ``..`` components that resolve outside ``root`` (symlinks included).
+    """
+    root_resolved = Path(root).resolve()
+    candidate = Path(relative)
+    if candidate.is_absolute():
+        raise DataError(source, field, f"absolute path {relative!r} is not allowed; paths must stay in {root}")
+    resolved = (root_resolved / candidate).resolve()
+    if resolved != root_resolved and root_resolved not in resolved.parents:
+        raise DataError(source, field, f"path {relative!r} leaves the dataset folder {root}")
+    return resolved

@@ -1,0 +1,174 @@
+"""Blender / NeRF-synthetic and D-NeRF: ``transforms_{train,val,test}.json`` plus PNG images.
+
+Format (NeRF-synthetic, Mildenhall et al.; D-NeRF adds a per-frame ``time`` in [0, 1]):
+``{"camera_angle_x": <horizontal FOV, rad>, "frames": [{"file_path": "./train/r_0", "transform_matrix": 4x4,
+"time"?: t}, ...]}``. ``transform_matrix`` is camera-to-world in OpenGL camera axes; ``file_path`` usually has no
+extension (".png" is appended). Images are straight-alpha RGBA; the pipeline composites them on white (as NeRF,
+D-NeRF, HexPlane and K-Planes do) because they carry alpha.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from darenerf_plugin.configs.base import builds
+from darenerf_plugin.data.cameras import Cameras
+from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
+from darenerf_plugin.data.images import ImageFileSource
+from darenerf_plugin.data.validate import check_rigid, image_header
+from darenerf_plugin.errors import DataError
+from darenerf_plugin.registry import DataParserSpecification
+from darenerf_plugin.utils.io import confined_path
+
+
+@dataclasses.dataclass
+class BlenderDataParserConfig(DataParserConfig):
+    """NeRF-synthetic / D-NeRF JSON dataset."""
+
+    downscale: int = 1
+    """Integer downscaling factor (area averaging, premultiplied alpha). D-NeRF's protocol trains at 2 (400x400)."""
+    scene_bound: float = 1.5
+    """Half size of the cubic scene box [-b, b]^3 (HexPlane and nerfstudio use 1.5 for both datasets)."""
+    near: float = 2.0
+    """Near bound along the ray (NeRF-synthetic / D-NeRF convention: cameras at radius 4, near 2, far 6)."""
+    far: float = 6.0
+    """Far bound along the ray."""
+    val_fallback_to_test: bool = True
+    """Use transforms_test.json for the val split when transforms_val.json is absent."""
+
+
+def _load_json(path: Path) -> dict:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise DataError(path, None, "file is missing") from None
+    except UnicodeDecodeError:
+        raise DataError(path, None, "not a text file") from None
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(path, None, f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    if not isinstance(meta, dict):
+        raise DataError(path, None, "top level must be a JSON object")
+    return meta
+
+
+def _finite_number(value: object, path: Path, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DataError(path, field, f"expected a finite number, got {value!r}")
+    return float(value)
+
+
+@builds(BlenderDataParserConfig)
+class BlenderDataParser(DataParser):
+    config: BlenderDataParserConfig
+
+    def __init__(self, config: BlenderDataParserConfig):
+        super().__init__(config)
+        if config.downscale < 1:
+            raise DataError(config.data, "downscale", f"must be >= 1, got {config.downscale}")
+        if not config.far > config.near:
+            raise DataError(config.data, "near/far", f"far ({config.far}) must exceed near ({config.near})")
+
+    def _split_file(self, split: Split) -> Path:
+        path = self.config.data / f"transforms_{split}.json"
+        if split == "val" and not path.exists() and self.config.val_fallback_to_test:
+            path = self.config.data / "transforms_test.json"
+        return path
+
+    def get_outputs(self, split: Split) -> DataparserOutputs:
+        root = self.config.data
+        path = self._split_file(split)
+        meta = _load_json(path)
+        if "camera_angle_x" not in meta:
+            raise DataError(path, "camera_angle_x", "missing")
+        fov = _finite_number(meta["camera_angle_x"], path, "camera_angle_x")
+        if not 0 < fov < math.pi:
+            raise DataError(path, "camera_angle_x", f"must be in (0, pi) radians, got {fov}")
+        frames = meta.get("frames")
+        if not isinstance(frames, list) or not frames:
+            raise DataError(path, "frames", "missing or empty (expected a list of frames)")
+
+        c2ws, files, fields, names, times = [], [], [], [], []
+        for i, frame in enumerate(frames):
+            where = f"frames[{i}]"
+            if not isinstance(frame, dict):
+                raise DataError(path, where, "each frame must be an object")
+            rel = frame.get("file_path")
+            if not isinstance(rel, str) or not rel:
+                raise DataError(path, f"{where}.file_path", "missing or not a string")
+            if not Path(rel).suffix:
+                rel = rel + ".png"
+            file = confined_path(root, rel, path, f"{where}.file_path")
+            if not file.is_file():
+                raise DataError(file, f"{path.name} {where}.file_path", "image file is missing")
+            mat = frame.get("transform_matrix")
+            try:
+                m = np.asarray(mat, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise DataError(path, f"{where}.transform_matrix", "not a 4x4 array of numbers") from None
+            if m.shape != (4, 4):
+                raise DataError(path, f"{where}.transform_matrix", f"expected 4x4, got shape {m.shape}")
+            check_rigid(m, path, f"{where}.transform_matrix")
+            if "time" in frame:
+                t = _finite_number(frame["time"], path, f"{where}.time")
+                if not 0.0 <= t <= 1.0:
+                    raise DataError(path, f"{where}.time", f"must be in [0, 1], got {t}")
+                times.append(t)
+            c2ws.append(m[:3, :4])
+            files.append(file)
+            fields.append(f"{path.name} {where}")
+            names.append(Path(rel).name)
+        if times and len(times) != len(frames):
+            missing = next(i for i, f in enumerate(frames) if "time" not in f)
+            raise DataError(path, f"frames[{missing}].time", "missing while other frames have a time")
+
+        w0, h0, channels = image_header(files[0], fields[0])
+        for file, field in zip(files[1:], fields[1:]):
+            w, h, c = image_header(file, field)
+            if (w, h) != (w0, h0):
+                raise DataError(file, field, f"image is {w}x{h} but {files[0].name} is {w0}x{h0}")
+            if (c == 4) != (channels == 4):
+                raise DataError(file, field, f"image has {c} channels but {files[0].name} has {channels}")
+        f = self.config.downscale
+        hw = (h0 // f, w0 // f)
+        if min(hw) < 1:
+            raise DataError(files[0], "downscale", f"factor {f} leaves no pixels of a {w0}x{h0} image")
+
+        c2w = torch.from_numpy(np.stack(c2ws)).float()
+        t = torch.tensor(times, dtype=torch.float32) if times else None
+        cameras = Cameras.from_fov(c2w, w0, h0, fov, times=t)
+        if f > 1:
+            cameras = cameras.scaled(f)
+        b = self.config.scene_bound
+        return DataparserOutputs(
+            images=ImageFileSource(files, fields, hw=hw, channels=channels, downscale=f),
+            cameras=cameras,
+            image_names=names,
+            scene_box=torch.tensor([[-b, -b, -b], [b, b, b]], dtype=torch.float32),
+            near=self.config.near,
+            far=self.config.far,
+            has_alpha=channels == 4,
+            forward_facing=False,
+            family="dnerf" if times else "blender",
+            split=split,
+        )
+
+
+def detect(folder: Path) -> bool:
+    """A Blender-format folder holds transforms_train.json."""
+    return (Path(folder) / "transforms_train.json").is_file()
+
+
+blender_dataparser = DataParserSpecification(
+    config=BlenderDataParserConfig,
+    description="NeRF-synthetic and D-NeRF (transforms_*.json with optional per-frame time)",
+    detect=detect,
+    priority=10,
+)

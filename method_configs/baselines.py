@@ -1,0 +1,140 @@
+"""The baselines: TensoRF VM (static scenes) and HexPlane (dynamic scenes), with their presets.
+
+``paper`` presets reproduce the published settings per dataset family (DaReNeRF supplementary E; TensoRF's
+lego/flower configs; HexPlane's dnerf_slim / nv3d configs, method-spec 4.2-4.3). ``quick`` presets are sized so a
+100x100 scene trains in about 10 minutes on 2 CPU cores (measured figures in BENCHMARKS.md).
+
+DaReNeRF (method_configs/darenerf.py) starts from these configs and changes only ``model.field.planes``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from darenerf_plugin.data.datamanager import DataManagerConfig
+from darenerf_plugin.data.scene import SceneInfo
+from darenerf_plugin.engine.train_config import OptimizerConfig, TrainConfig
+from darenerf_plugin.fields.mlp import ColorMLPConfig
+from darenerf_plugin.fields.plane_field import PlaneFieldConfig
+from darenerf_plugin.models.radiance import GridScheduleConfig, OccupancyConfig, RadianceModelConfig
+from darenerf_plugin.registry import MethodSpecification
+
+
+def scaled(steps: tuple[int, ...], factor: float) -> tuple[int, ...]:
+    return tuple(int(round(s * factor)) for s in steps)
+
+
+def static_family(scene: SceneInfo) -> str:
+    """The static preset family: the parser's family when we have settings for it, else by the capture type."""
+    if scene.family in ("blender", "llff"):
+        return scene.family
+    return "llff" if scene.forward_facing else "blender"
+
+
+def dynamic_family(scene: SceneInfo) -> str:
+    if scene.family in ("dnerf", "plenoptic"):
+        return scene.family
+    return "plenoptic" if scene.forward_facing else "dnerf"
+
+
+def tensorf_config(preset: str, scene: SceneInfo) -> TrainConfig:
+    """TensoRF VM on a static scene."""
+    family = static_family(scene)
+    if family == "llff":
+        # TensoRF flower.txt / supplementary E.3 (VM-96 at 640^3): relu density, no PE, TV on planes and lines
+        field = PlaneFieldConfig(density_components=(16, 4, 4), app_components=(48, 12, 12),
+                                 density_basis="sum", density_activation="relu",
+                                 tv_spatial=1e-2, tv_temporal=1e-3, tv_time_axis_ratio=1.0,
+                                 mlp=ColorMLPConfig(feature_pe=0, view_pe=0))
+        grid = GridScheduleConfig(init_voxels=128**3, final_voxels=640**3, upsample_steps=(2000, 3000, 4000, 5500))
+        occ = OccupancyConfig(update_steps=(2500, 4000, 6000, 11000, 16000, 21000), shrink_box=False)
+        steps = 25000
+        model = RadianceModelConfig(field=field, grid=grid, occupancy=occ)
+    else:
+        # TensoRF lego.txt / supplementary E.3 (VM-192 at 300^3); alpha masks at the supplementary's steps
+        field = PlaneFieldConfig(density_components=(16, 16, 16), app_components=(48, 48, 48),
+                                 density_basis="sum", l1_density=8e-5, l1_density_after_occupancy=4e-5)
+        grid = GridScheduleConfig(init_voxels=128**3, final_voxels=300**3, upsample_steps=(2000, 3000, 4000, 5500, 7000))
+        occ = OccupancyConfig(update_steps=(2000, 4000, 6000, 11000, 16000, 26000))
+        steps = 30000
+        model = RadianceModelConfig(field=field, grid=grid, occupancy=occ)
+    cfg = TrainConfig(method_name="tensorf", preset=preset, max_steps=steps, model=model,
+                      datamanager=DataManagerConfig(batch_size=4096),
+                      optim=OptimizerConfig(reset_on_upsample=True))
+    if preset == "quick":
+        cfg = _quick_static(cfg, family)
+    return cfg
+
+
+def _quick_static(cfg: TrainConfig, family: str) -> TrainConfig:
+    """~10 minutes on 2 CPU cores for a 100x100 scene: a smaller grid and batch, the same schedule shape."""
+    m = cfg.model
+    assert isinstance(m, RadianceModelConfig)
+    steps = 4000
+    f = steps / cfg.max_steps
+    m.grid = dataclasses.replace(m.grid, init_voxels=64**3, final_voxels=(200 if family == "blender" else 256) ** 3,
+                                 upsample_steps=scaled(m.grid.upsample_steps, f * 1.5))
+    m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps[:3], f * 1.5))
+    cfg.max_steps = steps
+    cfg.datamanager.batch_size = 2048
+    return cfg
+
+
+def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
+    """HexPlane (Slim: multiply-concat fusion, plain density) on a dynamic scene."""
+    family = dynamic_family(scene)
+    if family == "plenoptic":
+        # HexPlane nv3d.yaml components and activation; DaReNeRF's schedule (supplementary E.1): 64^3 -> 512^3 at
+        # 20k/40k/70k, emptiness at 30k/50k/80k, 100k steps, TV 1e-5 spatial / 2e-5 spatio-temporal
+        field = PlaneFieldConfig(density_components=(24, 24, 24), app_components=(48, 48, 48),
+                                 density_activation="relu", tv_spatial=1e-5, tv_temporal=2e-5,
+                                 mlp=ColorMLPConfig(feature_pe=0, view_pe=0))
+        grid = GridScheduleConfig(init_voxels=64**3, final_voxels=512**3, upsample_steps=(20000, 40000, 70000),
+                                  time_init=150, time_final=300)
+        occ = OccupancyConfig(update_steps=(30000, 50000, 80000), shrink_box=False)
+        steps = 100000
+    else:
+        # HexPlane dnerf_slim.yaml / supplementary E.2: R = 48 / 24, 32^3 -> 200^3 at 3k/6k/9k, emptiness at
+        # 4k/8k/10k, 25k steps, TV 1e-4 (HexPlane default), time grid 16 -> 24
+        field = PlaneFieldConfig(density_components=(24, 24, 24), app_components=(48, 48, 48),
+                                 tv_spatial=1e-4, tv_temporal=1e-4)
+        grid = GridScheduleConfig(init_voxels=32**3, final_voxels=200**3, upsample_steps=(3000, 6000, 9000),
+                                  time_init=16, time_final=24)
+        occ = OccupancyConfig(update_steps=(4000, 8000, 10000), shrink_box=False)
+        steps = 25000
+    model = RadianceModelConfig(field=field, grid=grid, occupancy=occ)
+    cfg = TrainConfig(method_name="hexplane", preset=preset, max_steps=steps, model=model,
+                      datamanager=DataManagerConfig(batch_size=4096), optim=OptimizerConfig(reset_on_upsample=False))
+    if preset == "quick":
+        cfg = _quick_dynamic(cfg, scene)
+    return cfg
+
+
+def _quick_dynamic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
+    m = cfg.model
+    assert isinstance(m, RadianceModelConfig)
+    steps = 4000
+    f = steps / cfg.max_steps
+    t_final = max(8, min(m.grid.time_final, scene.num_times // 2))
+    m.grid = dataclasses.replace(m.grid, init_voxels=48**3, final_voxels=160**3,
+                                 upsample_steps=scaled(m.grid.upsample_steps, f),
+                                 time_init=max(4, t_final // 2), time_final=t_final)
+    m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8)
+    cfg.max_steps = steps
+    cfg.datamanager.batch_size = 2048
+    return cfg
+
+
+tensorf = MethodSpecification(
+    make_config=tensorf_config,
+    description="TensoRF VM (plane x line) on static scenes: VM-192 for NeRF-synthetic, VM-96 for LLFF",
+    scene_kinds=("static",),
+    alternatives={"dynamic": "hexplane"},
+)
+
+hexplane = MethodSpecification(
+    make_config=hexplane_config,
+    description="HexPlane (XY.ZT, XZ.YT, YZ.XT planes) on dynamic scenes: D-NeRF and Plenoptic video",
+    scene_kinds=("dynamic",),
+    alternatives={"static": "tensorf"},
+)
