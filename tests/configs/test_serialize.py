@@ -1,0 +1,53 @@
+"""Configs round-trip through plain JSON (component types by registered name); bad files give ConfigError."""
+
+import json
+
+import pytest
+
+from darenerf_plugin import registry
+from darenerf_plugin.configs import serialize
+from darenerf_plugin.data.scene import default_scene_info
+from darenerf_plugin.engine.train_config import TrainConfig
+from darenerf_plugin.errors import ConfigError
+
+
+@pytest.mark.parametrize("method", registry.names(registry.METHOD_GROUP))
+@pytest.mark.parametrize("preset", ["quick", "paper"])
+def test_every_method_config_round_trips(method, preset):
+    spec = registry.method(method)
+    kind = spec.scene_kinds[0]
+    cfg = spec.make_config(preset, default_scene_info(kind))
+    d = serialize.to_dict(cfg)
+    text = json.dumps(d)
+    back = serialize.from_dict(TrainConfig, json.loads(text))
+    assert back == cfg
+    assert "pickle" not in text
+
+
+def test_component_types_are_registered_names():
+    cfg = registry.method("tensorf").make_config("quick", default_scene_info("static"))
+    d = serialize.to_dict(cfg)
+    assert d["model"]["_type"] == "models/radiance"
+    assert d["model"]["field"]["planes"]["_type"] == "planes/dense"
+
+
+def test_unknown_component_and_bad_values_are_config_errors():
+    cfg = registry.method("tensorf").make_config("quick", default_scene_info("static"))
+    d = serialize.to_dict(cfg)
+    d["model"]["field"]["planes"]["_type"] = "planes/os.system"
+    with pytest.raises(ConfigError, match="unknown component"):
+        serialize.from_dict(TrainConfig, d)
+    d = serialize.to_dict(cfg)
+    d["max_steps"] = "many"
+    with pytest.raises(ConfigError, match="max_steps"):
+        serialize.from_dict(TrainConfig, d)
+    d = serialize.to_dict(cfg)
+    d["model"]["bogus"] = 1
+    with pytest.raises(ConfigError, match="bogus"):
+        serialize.from_dict(TrainConfig, d)
+
+
+def test_corrupt_file(tmp_path):
+    (tmp_path / "config.json").write_text("{ not json")
+    with pytest.raises(ConfigError, match="not valid JSON"):
+        serialize.load_json(TrainConfig, tmp_path / "config.json")

@@ -1,0 +1,112 @@
+"""Shared fixtures: micro scenes generated in tmp_path, the bundled scene, and the optional shared datasets.
+
+The suite never needs ../shared: tests on the shared datasets skip when it is absent (a fresh clone), and
+everything else runs on scenes generated here or on the scene bundled in ``scenes/``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
+BUNDLED_SCENE = REPO / "scenes" / "twister"
+
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+
+def look_at_c2w(eye: np.ndarray, target=np.zeros(3), up=np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+    """Camera-to-world (OpenGL axes: camera looks down -z) for a camera at ``eye`` looking at ``target``."""
+    fwd = target - eye
+    fwd = fwd / np.linalg.norm(fwd)
+    right = np.cross(fwd, up)
+    right = right / np.linalg.norm(right)
+    cam_up = np.cross(right, fwd)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, cam_up, -fwd, eye
+    return m
+
+
+def write_blender_scene(root: Path, n_train: int = 6, n_test: int = 2, size: int = 16, dynamic: bool = False,
+                        alpha: bool = True, seed: int = 0) -> Path:
+    """A tiny NeRF-synthetic / D-NeRF scene: a coloured ball seen from a ring of cameras at radius 4.
+
+    The images are rendered analytically (ray-sphere hit -> colour by normal), so they are consistent across
+    views and a few training steps reduce the loss.
+    """
+    import imageio.v3 as iio
+
+    rng = np.random.default_rng(seed)
+    root.mkdir(parents=True, exist_ok=True)
+    fov = 0.69
+    focal = 0.5 * size / math.tan(0.5 * fov)
+    for split, n in (("train", n_train), ("val", n_test), ("test", n_test)):
+        (root / split).mkdir(exist_ok=True)
+        frames = []
+        for i in range(n):
+            az = 2 * math.pi * (i + (0.5 if split != "train" else 0.0)) / n + rng.uniform(-0.1, 0.1)
+            el = 0.4 + 0.3 * math.sin(3 * az)
+            eye = 4.0 * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+            c2w = look_at_c2w(eye)
+            t = i / max(n - 1, 1)
+            img = _render_ball(c2w, size, focal, shift=0.3 * t if dynamic else 0.0)
+            if not alpha:
+                img = (img[..., :3].astype(np.float32) * img[..., 3:4] / 255 + 255 * (1 - img[..., 3:4] / 255))
+                img = img.astype(np.uint8)
+            iio.imwrite(root / split / f"r_{i}.png", img)
+            frame = {"file_path": f"./{split}/r_{i}", "rotation": 0.0, "transform_matrix": c2w.tolist()}
+            if dynamic:
+                frame["time"] = t
+            frames.append(frame)
+        (root / f"transforms_{split}.json").write_text(json.dumps({"camera_angle_x": fov, "frames": frames}))
+    return root
+
+
+def _render_ball(c2w: np.ndarray, size: int, focal: float, shift: float, radius: float = 0.8) -> np.ndarray:
+    ys, xs = np.mgrid[0:size, 0:size] + 0.5
+    d_cam = np.stack([(xs - size / 2) / focal, -(ys - size / 2) / focal, -np.ones_like(xs)], -1)
+    d = d_cam @ c2w[:3, :3].T
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    o = c2w[:3, 3] - np.array([shift, 0.0, 0.0])
+    b = d @ o
+    c = o @ o - radius**2
+    disc = b * b - c
+    hit = disc > 0
+    t = -b - np.sqrt(np.maximum(disc, 0))
+    p = o + t[..., None] * d
+    n = p / radius
+    rgb = np.clip(0.5 + 0.5 * n, 0, 1)
+    img = np.zeros((size, size, 4), np.uint8)
+    img[..., :3] = (rgb * 255).astype(np.uint8)
+    img[..., 3] = np.where(hit, 255, 0)
+    img[~hit, :3] = 0
+    return img
+
+
+@pytest.fixture
+def static_scene(tmp_path: Path) -> Path:
+    return write_blender_scene(tmp_path / "static_scene")
+
+
+@pytest.fixture
+def dynamic_scene(tmp_path: Path) -> Path:
+    return write_blender_scene(tmp_path / "dynamic_scene", dynamic=True)
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"shared datasets not present at {SHARED_DATA}")
+    return SHARED_DATA
+
+
+@pytest.fixture
+def bundled_scene() -> Path:
+    assert BUNDLED_SCENE.is_dir(), "the bundled demo scene must ship with the repository"
+    return BUNDLED_SCENE

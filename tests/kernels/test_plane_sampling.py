@@ -1,0 +1,29 @@
+"""The embedding_bag fast path of bilinear plane sampling equals grid_sample in value and gradient."""
+
+import pytest
+import torch
+
+from darenerf_plugin.kernels.plane_sampling import sample_plane_reference, sample_planes
+
+
+@pytest.mark.parametrize("hw", [(7, 9), (16, 16), (5, 1), (1, 6), (2, 2)])
+def test_fast_path_matches_grid_sample(hw):
+    g = torch.Generator().manual_seed(0)
+    planes = [torch.randn(1, 5, *hw, generator=g, dtype=torch.float64, requires_grad=True) for _ in range(3)]
+    coords = [torch.rand(200, 2, generator=g, dtype=torch.float64) * 2.4 - 1.2 for _ in range(3)]  # some outside
+    coords[0][:4] = torch.tensor([[-1.0, -1.0], [1.0, 1.0], [1.0, -1.0], [0.0, 0.0]], dtype=torch.float64)
+    fast = sample_planes(planes, coords)
+    ref = torch.stack([sample_plane_reference(p, c) for p, c in zip(planes, coords)])
+    torch.testing.assert_close(fast, ref, atol=1e-12, rtol=0)
+    cot = torch.randn(ref.shape, generator=g, dtype=torch.float64)
+    g_fast = torch.autograd.grad(fast, planes, cot)
+    g_ref = torch.autograd.grad(ref, planes, cot)
+    for a, b in zip(g_fast, g_ref):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+def test_corner_texels_are_hit_exactly():
+    plane = torch.arange(12.0).view(1, 1, 3, 4)
+    coords = [torch.tensor([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])]
+    out = sample_planes([plane], coords)[0, :, 0]
+    assert out.tolist() == [0.0, 3.0, 8.0, 11.0]
