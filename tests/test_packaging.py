@@ -3,6 +3,7 @@
 import ast
 import os
 import re
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -53,9 +54,14 @@ def test_bare_names_are_not_importable_modules():
 
 @pytest.mark.slow
 def test_built_wheel_installs_and_trains(tmp_path, static_scene):
+    # build from a copy: an in-tree build would leave a darenerf.egg-info in the checkout, whose (then stale)
+    # entry points shadow the installed ones whenever the repo root is on sys.path
+    src = tmp_path / "src"
+    shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(".venv", ".git", "outputs", "*.egg-info", "build",
+                                                             "__pycache__", "scenes"))
     dist = tmp_path / "dist"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
-                    "--no-index", "-w", str(dist), str(REPO)], check=True, capture_output=True, timeout=300)
+                    "--no-index", "-w", str(dist), str(src)], check=True, capture_output=True, timeout=300)
     (wheel,) = dist.glob("darenerf-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "darenerf_plugin/method_configs/baselines.py" in names

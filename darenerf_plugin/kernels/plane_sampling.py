@@ -4,10 +4,12 @@ Two implementations of the same operation:
 
 * :func:`sample_plane_reference` is ``F.grid_sample(bilinear, align_corners=True, padding_mode="border")``, exactly
   what HexPlane and TensoRF call.
-* :func:`sample_planes` writes bilinear interpolation as ``F.embedding_bag`` over a (H*W, C) table: four table rows
-  per point, combined with per-sample weights. On CPU its backward is a scatter-add over rows, 2.4x faster forward
-  plus backward than grid_sample's backward (environment.md section 4), and several planes with the same channel
-  count are sampled in one call by stacking their tables. Both are tested to agree in value and gradient.
+* :func:`sample_planes` writes bilinear interpolation as a gather of four rows of a (H*W, C) table per point,
+  combined with per-point weights, and samples several planes with the same channel count in one call by stacking
+  their tables. Backends: ``"embedding_bag"`` (pure PyTorch; on CPU 2.4x faster forward plus backward than
+  grid_sample, environment.md section 4; its backward sorts the indices), ``"native"`` (the compiled CPU kernel of
+  :mod:`.native`, whose backward is a sort-free scatter-add), and ``"auto"`` (native on CPU when it builds,
+  embedding_bag otherwise, which is also the CUDA path). All are tested to agree in value and gradient.
 
 Coordinates are in [-1, 1]; the first coordinate indexes the width (last) axis, the second the height axis, as in
 grid_sample. With align_corners=True, -1 and 1 fall on the centres of the first and last texels.
@@ -17,8 +19,14 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from typing import Literal
+
 from jaxtyping import Float
 from torch import Tensor
+
+from darenerf_plugin.kernels import native
+
+Backend = Literal["auto", "native", "embedding_bag"]
 
 
 def sample_plane_reference(plane: Float[Tensor, "1 c h w"], coords: Float[Tensor, "p 2"]) -> Float[Tensor, "p c"]:
@@ -51,31 +59,70 @@ def plane_table(plane: Float[Tensor, "1 c h w"]) -> Float[Tensor, "hw c"]:
 
 
 def sample_planes(
-    planes: list[Float[Tensor, "1 c _h _w"]], coords: list[Float[Tensor, "p 2"]]
+    planes: list[Float[Tensor, "1 c _h _w"]], coords: list[Float[Tensor, "p 2"]], backend: Backend = "auto"
 ) -> Float[Tensor, "k p c"]:
-    """Sample K planes with equal channel count C at their own coordinates in one embedding_bag call.
+    """Sample K planes with equal channel count C at their own coordinates in one call.
 
     Args:
         planes: K tensors (1, C, H_k, W_k) (sizes may differ; C must agree).
         coords: K tensors (P, 2) in [-1, 1] (x indexes width, y height; align_corners=True, border clamping).
+        backend: see the module docstring.
 
     Returns:
         (K, P, C) features; equal to :func:`sample_plane_reference` per plane.
     """
     if len(planes) != len(coords) or not planes:
         raise ValueError(f"need one coordinate tensor per plane, got {len(planes)} planes, {len(coords)} coords")
+    points = torch.cat(coords, dim=1)
+    axes = [(2 * k, 2 * k + 1) for k in range(len(planes))]
+    return sample_planes_at(planes, points, axes, backend)
+
+
+def sample_planes_at(
+    planes: list[Float[Tensor, "1 c _h _w"]],
+    points: Float[Tensor, "p d"],
+    axes: list[tuple[int, int]],
+    backend: Backend = "auto",
+) -> Float[Tensor, "k p c"]:
+    """Sample plane k at (points[:, axes[k][0]], points[:, axes[k][1]]) for k = 1..K, in one call.
+
+    The field passes its normalised (x, y, z, t) samples once and names the two columns each plane reads, so no
+    per-plane coordinate tensors are built.
+
+    Args:
+        planes: K tensors (1, C, H_k, W_k) with equal C.
+        points: (P, D) coordinates in [-1, 1].
+        axes: K pairs of column indices (width coordinate, height coordinate).
+        backend: see the module docstring.
+
+    Returns:
+        (K, P, C).
+    """
     c = planes[0].shape[1]
     if any(p.shape[1] != c for p in planes):
         raise ValueError(f"planes sampled together need equal channels, got {[p.shape[1] for p in planes]}")
-    tables, idxs, wts = [], [], []
-    offset = 0
-    for plane, xy in zip(planes, coords):
+    if len(axes) != len(planes):
+        raise ValueError(f"{len(planes)} planes but {len(axes)} axis pairs")
+    points = points.to(planes[0].dtype)
+    tables = [plane_table(p) for p in planes]
+    table = tables[0] if len(tables) == 1 else torch.cat(tables, dim=0)
+    use_native = backend == "native" or (backend == "auto" and table.device.type == "cpu" and native.available())
+    if use_native:
+        if not native.available():
+            raise RuntimeError("the native plane-sampling kernel could not be built (see the earlier warning)")
+        offsets, dims = 0, []
+        for p in planes:
+            h, w = p.shape[-2:]
+            dims.append((offsets, h, w))
+            offsets += h * w
+        return native.PlaneSample.apply(table, points, torch.tensor(axes, dtype=torch.long),
+                                        torch.tensor(dims, dtype=torch.long))
+    idxs, wts, offset = [], [], 0
+    for plane, (a, b) in zip(planes, axes):
         h, w = plane.shape[-2:]
-        idx, wt = _corner_indices(xy.to(plane.dtype), h, w)
+        idx, wt = _corner_indices(points[:, [a, b]], h, w)
         idxs.append(idx + offset)
         wts.append(wt)
-        tables.append(plane_table(plane))
         offset += h * w
-    table = tables[0] if len(tables) == 1 else torch.cat(tables, dim=0)
     out = F.embedding_bag(torch.cat(idxs), table, per_sample_weights=torch.cat(wts), mode="sum")
     return out.view(len(planes), -1, c)

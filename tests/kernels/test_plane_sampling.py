@@ -3,16 +3,20 @@
 import pytest
 import torch
 
+from darenerf_plugin.kernels import native
 from darenerf_plugin.kernels.plane_sampling import sample_plane_reference, sample_planes
 
 
+@pytest.mark.parametrize("backend", ["embedding_bag", "native"])
 @pytest.mark.parametrize("hw", [(7, 9), (16, 16), (5, 1), (1, 6), (2, 2)])
-def test_fast_path_matches_grid_sample(hw):
+def test_fast_path_matches_grid_sample(hw, backend):
+    if backend == "native" and not native.available():
+        pytest.skip("native kernel not buildable here")
     g = torch.Generator().manual_seed(0)
     planes = [torch.randn(1, 5, *hw, generator=g, dtype=torch.float64, requires_grad=True) for _ in range(3)]
     coords = [torch.rand(200, 2, generator=g, dtype=torch.float64) * 2.4 - 1.2 for _ in range(3)]  # some outside
     coords[0][:4] = torch.tensor([[-1.0, -1.0], [1.0, 1.0], [1.0, -1.0], [0.0, 0.0]], dtype=torch.float64)
-    fast = sample_planes(planes, coords)
+    fast = sample_planes(planes, coords, backend=backend)
     ref = torch.stack([sample_plane_reference(p, c) for p, c in zip(planes, coords)])
     torch.testing.assert_close(fast, ref, atol=1e-12, rtol=0)
     cot = torch.randn(ref.shape, generator=g, dtype=torch.float64)
@@ -27,3 +31,21 @@ def test_corner_texels_are_hit_exactly():
     coords = [torch.tensor([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])]
     out = sample_planes([plane], coords)[0, :, 0]
     assert out.tolist() == [0.0, 3.0, 8.0, 11.0]
+
+
+def test_native_backward_is_identical_for_any_thread_count():
+    if not native.available():
+        pytest.skip("native kernel not buildable here")
+    g = torch.Generator().manual_seed(1)
+    plane = torch.randn(1, 8, 33, 17, generator=g, requires_grad=True)
+    coords = [torch.rand(5000, 2, generator=g) * 2 - 1]
+    cot = torch.randn(1, 5000, 8, generator=g)
+    grads = []
+    old = torch.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            grads.append(torch.autograd.grad(sample_planes([plane], coords, backend="native"), plane, cot)[0])
+    finally:
+        torch.set_num_threads(old)
+    assert torch.equal(grads[0], grads[1])

@@ -1,0 +1,117 @@
+// Bilinear sampling of stacked feature planes and its adjoint (a scatter-add), for CPU training.
+//
+// Why: on CPU the backward of F.grid_sample and of F.embedding_bag dominates a training step (the latter sorts
+// every index to group duplicates; environment.md section 4, and our profile). Bilinear sampling is a sparse
+// linear map with K = 4 taps per point, so its adjoint is a scatter-add. Here every thread owns a contiguous
+// range of table rows and scans all taps, adding only those that fall in its range: no atomics, no private
+// copies of the table, and each row accumulates its taps in point order, so results are bit-identical for any
+// thread count (training resumes reproducibly). Reference twin: kernels/plane_sampling.py (embedding_bag and
+// grid_sample), compared in value and gradient by tests/kernels/test_plane_sampling.py.
+#include <torch/extension.h>
+#include <ATen/Parallel.h>
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+namespace {
+
+// Corners and weights of bilinear interpolation, exactly as plane_sampling._corner_indices computes them.
+template <typename scalar_t>
+inline void corners(scalar_t u, scalar_t v, int64_t H, int64_t W, int64_t off, int32_t* idx, scalar_t* w) {
+  scalar_t x = (u + 1) * scalar_t(0.5) * scalar_t(W - 1);
+  scalar_t y = (v + 1) * scalar_t(0.5) * scalar_t(H - 1);
+  x = std::min(std::max(x, scalar_t(0)), scalar_t(W - 1));
+  y = std::min(std::max(y, scalar_t(0)), scalar_t(H - 1));
+  scalar_t x0 = std::min(std::floor(x), scalar_t(std::max<int64_t>(W - 2, 0)));
+  scalar_t y0 = std::min(std::floor(y), scalar_t(std::max<int64_t>(H - 2, 0)));
+  scalar_t wx = std::min(std::max(x - x0, scalar_t(0)), scalar_t(1));
+  scalar_t wy = std::min(std::max(y - y0, scalar_t(0)), scalar_t(1));
+  int64_t xi = int64_t(x0), yi = int64_t(y0);
+  int64_t x1 = std::min(xi + 1, W - 1), y1 = std::min(yi + 1, H - 1);
+  idx[0] = int32_t(off + yi * W + xi); idx[1] = int32_t(off + yi * W + x1);
+  idx[2] = int32_t(off + y1 * W + xi); idx[3] = int32_t(off + y1 * W + x1);
+  w[0] = (1 - wx) * (1 - wy); w[1] = wx * (1 - wy); w[2] = (1 - wx) * wy; w[3] = wx * wy;
+}
+
+// K planes stacked in one (N, C) table; plane k reads its (u, v) from columns axes[k] of points (P, D), its
+// rows start at dims[k][0] and it is dims[k][1] x dims[k][2] (H x W). Returns out (K, P, C) and the corner
+// indices (K*P, 4) int32 and weights (K*P, 4) that the backward needs.
+template <typename scalar_t>
+void sample_kernel(const scalar_t* table, const scalar_t* pts, const int64_t* axes, const int64_t* dims,
+                   scalar_t* out, int32_t* idx, scalar_t* w, int64_t K, int64_t P, int64_t D, int64_t C) {
+  at::parallel_for(0, K * P, 2048, [&](int64_t begin, int64_t end) {
+    for (int64_t q = begin; q < end; ++q) {
+      const int64_t k = q / P, p = q % P;
+      const scalar_t u = pts[p * D + axes[2 * k]], v = pts[p * D + axes[2 * k + 1]];
+      corners<scalar_t>(u, v, dims[3 * k + 1], dims[3 * k + 2], dims[3 * k], idx + 4 * q, w + 4 * q);
+      scalar_t* o = out + q * C;
+      for (int64_t c = 0; c < C; ++c) o[c] = 0;
+      for (int64_t j = 0; j < 4; ++j) {
+        const scalar_t wj = w[4 * q + j];
+        const scalar_t* row = table + int64_t(idx[4 * q + j]) * C;
+        for (int64_t c = 0; c < C; ++c) o[c] += wj * row[c];
+      }
+    }
+  });
+}
+
+template <typename scalar_t>
+void scatter4_kernel(const scalar_t* grad, const int32_t* idx, const scalar_t* w, scalar_t* out,
+                     int64_t Q, int64_t C, int64_t N) {
+  const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), 8));
+  const int64_t rows_per = (N + threads - 1) / threads;
+  at::parallel_for(0, threads, 1, [&](int64_t tb, int64_t te) {
+    for (int64_t t = tb; t < te; ++t) {
+      const int64_t r0 = t * rows_per, r1 = std::min(N, r0 + rows_per);
+      for (int64_t q = 0; q < Q; ++q) {
+        const scalar_t* g = grad + q * C;
+        for (int64_t j = 0; j < 4; ++j) {
+          const int64_t i = idx[4 * q + j];
+          if (i < r0 || i >= r1) continue;
+          const scalar_t wj = w[4 * q + j];
+          scalar_t* row = out + i * C;
+          for (int64_t c = 0; c < C; ++c) row[c] += wj * g[c];
+        }
+      }
+    }
+  });
+}
+
+void check(const torch::Tensor& t, const char* name, int64_t dim) {
+  TORCH_CHECK(t.device().is_cpu(), name, " must be a CPU tensor");
+  TORCH_CHECK(t.dim() == dim, name, " must have ", dim, " dimensions, got ", t.dim());
+  TORCH_CHECK(t.is_contiguous(), name, " must be contiguous");
+}
+
+}  // namespace
+
+std::vector<torch::Tensor> plane_sample(torch::Tensor table, torch::Tensor points, torch::Tensor axes,
+                                        torch::Tensor dims) {
+  check(table, "table", 2); check(points, "points", 2); check(axes, "axes", 2); check(dims, "dims", 2);
+  TORCH_CHECK(points.scalar_type() == table.scalar_type(), "points and table must share a dtype");
+  TORCH_CHECK(axes.scalar_type() == torch::kLong && dims.scalar_type() == torch::kLong, "axes/dims must be int64");
+  TORCH_CHECK(table.size(0) < (int64_t(1) << 31), "table too large for int32 indices");
+  const int64_t K = axes.size(0), P = points.size(0), D = points.size(1), C = table.size(1);
+  auto out = torch::empty({K, P, C}, table.options());
+  auto idx = torch::empty({K * P, 4}, table.options().dtype(torch::kInt));
+  auto w = torch::empty({K * P, 4}, table.options());
+  AT_DISPATCH_FLOATING_TYPES(table.scalar_type(), "plane_sample", [&] {
+    sample_kernel<scalar_t>(table.data_ptr<scalar_t>(), points.data_ptr<scalar_t>(), axes.data_ptr<int64_t>(),
+                            dims.data_ptr<int64_t>(), out.data_ptr<scalar_t>(), idx.data_ptr<int32_t>(),
+                            w.data_ptr<scalar_t>(), K, P, D, C);
+  });
+  return {out, idx, w};
+}
+
+torch::Tensor plane_sample_backward(torch::Tensor grad, torch::Tensor idx, torch::Tensor w, int64_t num_rows) {
+  TORCH_CHECK(grad.dim() == 3 && grad.is_contiguous(), "grad must be a contiguous (K, P, C) tensor");
+  check(idx, "idx", 2); check(w, "w", 2);
+  const int64_t C = grad.size(2), Q = grad.size(0) * grad.size(1);
+  TORCH_CHECK(idx.size(0) == Q, "idx and grad disagree on the number of samples");
+  auto out = torch::zeros({num_rows, C}, grad.options());
+  AT_DISPATCH_FLOATING_TYPES(grad.scalar_type(), "plane_sample_backward", [&] {
+    scatter4_kernel<scalar_t>(grad.data_ptr<scalar_t>(), idx.data_ptr<int32_t>(), w.data_ptr<scalar_t>(),
+                              out.data_ptr<scalar_t>(), Q, C, num_rows);
+  });
+  return out;
+}

@@ -1,0 +1,85 @@
+"""The optional compiled CPU kernel for bilinear plane sampling (see bilinear_cpu.cpp for why).
+
+It is compiled on first use with ``torch.utils.cpp_extension.load_inline`` (needs a C++ compiler and ninja;
+about 30 s on 2 cores, then cached under ``$TORCH_EXTENSIONS_DIR``). If compilation is impossible the caller
+falls back to the pure-PyTorch ``embedding_bag`` path, after one warning; results agree to float round-off.
+Set ``DARENERF_NATIVE=0`` to never build it.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+_SOURCE = Path(__file__).with_name("bilinear_cpu.cpp")
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return line
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or platform.machine()
+
+
+@functools.lru_cache(maxsize=1)
+def load() -> Any | None:
+    """The compiled module, or None (with one warning) when it cannot be built."""
+    if os.environ.get("DARENERF_NATIVE", "1") == "0":
+        return None
+    try:
+        from torch.utils.cpp_extension import load_inline
+
+        src = _SOURCE.read_text()
+        # -march=native: the build is cached per machine, so it may use this CPU's vector units (AVX-512 here);
+        # the cache key includes the CPU's feature flags, so a cache copied to another CPU is never reused
+        cflags = ["-O3", "-fopenmp", "-march=native"]
+        digest = hashlib.sha1((src + " ".join(cflags) + _cpu_flags()).encode()).hexdigest()[:12]
+        return load_inline(
+            name=f"darenerf_planes_cpu_{digest}",
+            cpp_sources=[src],
+            functions=["plane_sample", "plane_sample_backward"],
+            extra_cflags=cflags,
+            extra_ldflags=["-fopenmp"],
+            verbose=False,
+        )
+    except Exception as exc:  # no compiler / ninja: the pure-PyTorch path is used
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        warnings.warn(f"native CPU plane-sampling kernel unavailable, using embedding_bag instead "
+                      f"({type(exc).__name__}: {first})", RuntimeWarning, stacklevel=2)
+        return None
+
+
+class PlaneSample(torch.autograd.Function):
+    """Sample K planes stacked in ``table`` (N, C) at columns ``axes`` (K, 2) of ``points`` (P, D).
+
+    ``dims`` (K, 3) holds each plane's first row in the table and its height and width. Returns (K, P, C).
+    Differentiable with respect to ``table`` only (sample positions are constants, as in every grid NeRF).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, table: Tensor, points: Tensor, axes: Tensor, dims: Tensor) -> Tensor:
+        out, idx, w = load().plane_sample(table.contiguous(), points.contiguous(), axes, dims)
+        ctx.save_for_backward(idx, w)
+        ctx.num_rows = table.shape[0]
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None, None]:
+        idx, w = ctx.saved_tensors
+        return load().plane_sample_backward(grad.contiguous(), idx, w, ctx.num_rows), None, None, None
+
+
+def available() -> bool:
+    return load() is not None

@@ -1,0 +1,132 @@
+"""DaRe planes (DaReNeRF): each plane is stored as dual-tree complex wavelet coefficients and decoded by the
+inverse DTCWT every step.
+
+Per plane and level j (J levels, supplementary D.2 uses J = 1): a lowpass map (1, C, H / 2^(J-1), W / 2^(J-1))
+and a highpass tensor (1, C, 6, H_j, W_j, 2) holding the 6 oriented complex subbands (15, 45, 75, 105, 135, 165
+degrees = +-15, +-45, +-75; real and imaginary). The decoded plane is ``dtcwt_inverse(lowpass, highpasses)``, and
+everything downstream (sampling, fusion, TV) is HexPlane's / TensoRF's on the decoded plane.
+
+* Initialisation stores the forward transform of the baseline's initial plane, so the first decoded plane equals
+  the baseline's (perfect reconstruction; method-spec 2.2).
+* Sizes: the field rounds plane sizes up to multiples of 2^J (:meth:`DarePlaneConfig.size_multiple`), so the
+  transform never pads.
+* Resampling (coarse-to-fine upsampling, box shrinking) happens in the wavelet domain: decode, resize, encode.
+* DaReNeRF-S (``masks=True``): one real logit per coefficient (lowpass too, unless ``mask_lowpass=False``),
+  initialised to +1 (kept; MWN's init), applied as a straight-through hard mask; loss ``mask_weight * sum(logits)``.
+  Masks are re-initialised to +1 when the planes are resampled (MWN does the same when its box shrinks): the
+  resampled coefficients are a new basis expansion.
+* The filter taps are module-level constants cached per dtype/device, not buffers: checkpoints hold only the
+  coefficients (and masks), and a run never depends on filters stored in an old file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from torch import Tensor, nn
+
+from darenerf_plugin.configs.base import builds
+from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig
+from darenerf_plugin.planes.masks import kept_fraction, mask_loss, straight_through_mask
+from darenerf_plugin.wavelets import Biort, QShift, dtcwt_forward, dtcwt_inverse
+
+
+@dataclasses.dataclass
+class DarePlaneConfig(PlaneParamConfig):
+    """DTCWT coefficients (lowpass + 6 oriented complex subbands), decoded by the inverse DTCWT (DaReNeRF)."""
+
+    levels: int = 1
+    """Wavelet levels J (supplementary D.2 / table S7: 1; more levels cost time and size for no clear gain)."""
+    biort: Biort = "near_sym_a"
+    """Level-1 biorthogonal filters (the paper's wavelet-function ablation): near_sym_a, near_sym_b, antonini,
+    legall."""
+    qshift: QShift = "qshift_a"
+    """Q-shift filters of levels >= 2 (unused when levels = 1)."""
+    masks: bool = False
+    """DaReNeRF-S: learn straight-through binary masks on the coefficients."""
+    mask_weight: float = 1e-11
+    """lambda_m of the mask loss lambda_m * sum(logits) (supplementary E.1: 1e-11 for dynamic scenes; table S6
+    sweeps 1e-10 ... 2.5e-11 on static scenes)."""
+    mask_lowpass: bool = True
+    """Mask the lowpass (approximation) coefficients too, not only the 12 wavelet maps."""
+    mask_init: float = 1.0
+    """Initial mask logit (> 0 keeps everything; sigmoid(1) = 0.73 as in MWN)."""
+
+    def size_multiple(self) -> int:
+        return 2 ** self.levels
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.levels <= 6:
+            raise ValueError(f"levels must be in 1..6, got {self.levels}")
+
+
+@builds(DarePlaneConfig)
+class DarePlanes(PlaneParam):
+    config: DarePlaneConfig
+
+    def __init__(self, config: DarePlaneConfig, init_planes: list[Tensor]):
+        super().__init__(config, init_planes)
+        self._encode(init_planes)
+
+    # ------------------------------------------------------------------------------------------- storage
+    def _encode(self, planes: list[Tensor]) -> None:
+        cfg = self.config
+        low, high = [], []
+        with torch.no_grad():
+            for p in planes:
+                lo, hs = dtcwt_forward(p.detach(), levels=cfg.levels, biort=cfg.biort, qshift=cfg.qshift)
+                low.append(nn.Parameter(lo.contiguous()))
+                high.append(nn.ParameterList([nn.Parameter(h.contiguous()) for h in hs]))
+        self.lowpass = nn.ParameterList(low)
+        self.highpass = nn.ModuleList(high)
+        if cfg.masks:
+            init = lambda t: nn.Parameter(torch.full_like(t, cfg.mask_init))  # noqa: E731
+            self.lowpass_mask = nn.ParameterList([init(t) for t in low]) if cfg.mask_lowpass else None
+            self.highpass_mask = nn.ModuleList([nn.ParameterList([init(h) for h in hs]) for hs in high])
+        else:
+            self.lowpass_mask = None
+            self.highpass_mask = None
+
+    def coefficients(self, i: int) -> tuple[Tensor, list[Tensor]]:
+        """Plane ``i``'s (masked) lowpass and highpasses, as the inverse transform consumes them."""
+        lo = self.lowpass[i]
+        hs = list(self.highpass[i])
+        if self.lowpass_mask is not None:
+            lo = straight_through_mask(lo, self.lowpass_mask[i])
+        if self.highpass_mask is not None:
+            hs = [straight_through_mask(h, m) for h, m in zip(hs, self.highpass_mask[i])]
+        return lo, hs
+
+    def decode(self) -> list[Tensor]:
+        cfg = self.config
+        out = []
+        for i in range(len(self.lowpass)):
+            lo, hs = self.coefficients(i)
+            out.append(dtcwt_inverse(lo, hs, biort=cfg.biort, qshift=cfg.qshift))
+        return out
+
+    def set_planes(self, planes: list[Tensor]) -> None:
+        self._encode(planes)
+
+    # ------------------------------------------------------------------------------------------- masks
+    def mask_logits(self) -> list[Tensor]:
+        out: list[Tensor] = []
+        if self.lowpass_mask is not None:
+            out += list(self.lowpass_mask)
+        if self.highpass_mask is not None:
+            out += [m for ms in self.highpass_mask for m in ms]
+        return out
+
+    def losses(self) -> dict[str, Tensor]:
+        if not self.config.masks:
+            return {}
+        return {"mask": self.config.mask_weight * mask_loss(self.mask_logits())}
+
+    def stats(self) -> dict[str, float]:
+        if not self.config.masks:
+            return {}
+        return {"mask_kept_fraction": kept_fraction(self.mask_logits())}
+
+    def num_coefficients(self) -> int:
+        return sum(p.numel() for p in self.lowpass) + sum(h.numel() for hs in self.highpass for h in hs)

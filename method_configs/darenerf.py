@@ -1,0 +1,45 @@
+"""DaReNeRF and DaReNeRF-S: the baseline of the scene's kind with the planes stored as DTCWT coefficients.
+
+On a dynamic scene the config is HexPlane's, on a static one TensoRF VM's (supplementary E.2 / E.3: "we followed
+the experimental settings of TensoRF"), and the only difference is ``model.field.planes`` -- the plane
+parameterisation. A test checks that setting it back to the dense grid gives exactly the baseline's parameters.
+"""
+
+from __future__ import annotations
+
+from darenerf_plugin.data.scene import SceneInfo
+from darenerf_plugin.engine.train_config import TrainConfig
+from darenerf_plugin.method_configs.baselines import hexplane_config, tensorf_config
+from darenerf_plugin.planes.dare import DarePlaneConfig
+from darenerf_plugin.registry import MethodSpecification
+
+# lambda_m: supplementary E.1 (dynamic scenes) and table S6's chosen setting (static scenes, 94.2 % sparsity)
+MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
+
+
+def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
+    cfg = (hexplane_config if scene.dynamic else tensorf_config)(preset, scene)
+    cfg.method_name = "darenerf-s" if masks else "darenerf"
+    cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=MASK_WEIGHT[scene.kind])  # type: ignore[attr-defined]
+    return cfg
+
+
+def darenerf_config(preset: str, scene: SceneInfo) -> TrainConfig:
+    """DaReNeRF: HexPlane (dynamic) or TensoRF VM (static) with DTCWT-coefficient planes."""
+    return _dare(preset, scene, masks=False)
+
+
+def darenerf_s_config(preset: str, scene: SceneInfo) -> TrainConfig:
+    """DaReNeRF-S: DaReNeRF with trainable straight-through masks on the coefficients."""
+    return _dare(preset, scene, masks=True)
+
+
+darenerf = MethodSpecification(
+    make_config=darenerf_config,
+    description="DaReNeRF: planes as DTCWT coefficients (6 oriented complex subbands); HexPlane or TensoRF VM fusion",
+)
+
+darenerf_s = MethodSpecification(
+    make_config=darenerf_s_config,
+    description="DaReNeRF-S: DaReNeRF with trainable coefficient masks and a compressed model file",
+)
