@@ -206,7 +206,8 @@ class Trainer:
                         self.logger.scalars(self.step, self.train_seconds, {**scalars, **self.model.stats(), **extra})
                 if self.on_step is not None:
                     self.on_step(self, self.step)
-                if self.step % cfg.checkpoint_every == 0 and self.step != cfg.max_steps:
+                # no periodic checkpoint during a run of non-finite steps: the last good one stays the newest
+                if self.step % cfg.checkpoint_every == 0 and self.step != cfg.max_steps and self.nonfinite_run == 0:
                     self.save()
         self.save()
         final = self.evaluate_psnr(cfg.eval_images)

@@ -21,6 +21,27 @@ from torch import Tensor
 _SOURCE = Path(__file__).with_name("bilinear_cpu.cpp")
 
 
+def _ninja_on_path() -> None:
+    """torch looks for the ``ninja`` executable on PATH; the pip package puts it beside the interpreter, which is
+    not on PATH when a console script is run without activating its virtual environment."""
+    import shutil
+    import sys
+
+    if shutil.which("ninja"):
+        return
+    candidates = [os.path.dirname(sys.executable)]
+    try:
+        import ninja  # type: ignore[import-not-found]
+
+        candidates.insert(0, ninja.BIN_DIR)
+    except Exception:
+        pass
+    for d in candidates:
+        if os.path.exists(os.path.join(d, "ninja")):
+            os.environ["PATH"] = d + os.pathsep + os.environ.get("PATH", "")
+            return
+
+
 def _cpu_flags() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -41,6 +62,7 @@ def load() -> Any | None:
     try:
         from torch.utils.cpp_extension import load_inline
 
+        _ninja_on_path()
         src = _SOURCE.read_text()
         # -march=native: the build is cached per machine, so it may use this CPU's vector units (AVX-512 here);
         # the cache key includes the CPU's feature flags, so a cache copied to another CPU is never reused

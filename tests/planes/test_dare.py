@@ -1,0 +1,142 @@
+"""DaRe planes: initial decode equals the baseline's plane, zero highpass = smoothed lowpass, straight-through
+masks follow their formula, wavelet-domain resampling preserves the plane, decoding is cached and invalidated, and
+swapping the plane parameterisation to the dense grid gives exactly the baseline."""
+
+import dataclasses
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from darenerf_plugin import registry
+from darenerf_plugin.configs import serialize
+from darenerf_plugin.data.scene import default_scene_info
+from darenerf_plugin.fields.base import FieldContext
+from darenerf_plugin.planes.dare import DarePlaneConfig, DarePlanes
+from darenerf_plugin.planes.dense import DensePlaneConfig
+from darenerf_plugin.planes.masks import mask_loss, straight_through_mask
+
+
+def planes(seed=0, shapes=((3, 16, 12), (2, 8, 20)), dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(1, *s, generator=g, dtype=dtype) for s in shapes]
+
+
+@pytest.mark.parametrize("levels", [1, 2])
+@pytest.mark.parametrize("biort", ["near_sym_a", "near_sym_b", "antonini", "legall"])
+def test_initial_decode_equals_the_initial_plane(levels, biort):
+    init = planes(shapes=((3, 16, 12), (2, 8, 20)))
+    dp = DarePlanes(DarePlaneConfig(levels=levels, biort=biort), init)
+    for a, b in zip(dp.decode(), init):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+def test_zero_highpass_decodes_to_the_lowpass_smoothed_by_g0o():
+    """J = 1: with every highpass coefficient zero, the inverse DTCWT is the separable 7-tap near_sym_a synthesis
+    lowpass g0o applied to the lowpass map with symmetric (half-sample) extension."""
+    dp = DarePlanes(DarePlaneConfig(), planes(shapes=((2, 10, 14),)))
+    with torch.no_grad():
+        for h in dp.highpass[0]:
+            h.zero_()
+    g0o = torch.tensor([-0.0107142857142857, -0.0535714285714286, 0.2607142857142857, 0.6071428571428571,
+                        0.2607142857142857, -0.0535714285714286, -0.0107142857142857], dtype=torch.float64)
+    lo = dp.lowpass[0].detach()
+    idx_h = torch.tensor([2, 1, 0] + list(range(10)) + [9, 8, 7])
+    idx_w = torch.tensor([2, 1, 0] + list(range(14)) + [13, 12, 11])
+    x = lo[:, :, idx_h][:, :, :, idx_w]  # symmetric extension: edge samples repeated
+    k = g0o.view(1, 1, 7, 1).repeat(2, 1, 1, 1)
+    x = F.conv2d(x, k, groups=2)
+    x = F.conv2d(x, k.transpose(2, 3), groups=2)
+    torch.testing.assert_close(dp.decode()[0], x, atol=1e-12, rtol=0)
+    # a constant lowpass decodes to the same constant (DC gain 1)
+    with torch.no_grad():
+        dp.lowpass[0].fill_(0.25)
+    torch.testing.assert_close(dp.decode()[0], torch.full_like(x, 0.25), atol=1e-12, rtol=0)
+
+
+def test_straight_through_mask_gradients_equal_their_formula():
+    v = torch.tensor([0.5, -2.0, 3.0, 1.5], dtype=torch.float64, requires_grad=True)
+    m = torch.tensor([1.0, -0.5, 0.0, -3.0], dtype=torch.float64, requires_grad=True)
+    out = straight_through_mask(v, m)
+    assert out.tolist() == [0.5, 0.0, 3.0, 0.0]  # hard mask 1[m >= 0]
+    cot = torch.tensor([1.0, 2.0, -1.0, 0.5], dtype=torch.float64)
+    gv, gm = torch.autograd.grad(out, (v, m), cot)
+    s = torch.sigmoid(m.detach())
+    torch.testing.assert_close(gv, cot * s)
+    torch.testing.assert_close(gm, cot * v.detach() * s * (1 - s))
+    torch.testing.assert_close(mask_loss([m]), m.sum())
+
+
+def test_masked_planes_start_fully_kept_and_report_the_mask_loss():
+    cfg = DarePlaneConfig(masks=True, mask_weight=1e-3)
+    init = planes(dtype=torch.float32)
+    dp = DarePlanes(cfg, init)
+    assert dp.stats()["mask_kept_fraction"] == 1.0
+    n = sum(m.numel() for m in dp.mask_logits())
+    assert n == dp.num_coefficients()
+    torch.testing.assert_close(dp.losses()["mask"], torch.tensor(1e-3 * n, dtype=torch.float32))
+    for a, b in zip(dp.decode(), init):
+        torch.testing.assert_close(a, b, atol=2e-6, rtol=0)
+
+
+def test_wavelet_domain_resampling_preserves_the_decoded_plane():
+    dp = DarePlanes(DarePlaneConfig(), planes())
+    before = [p.detach() for p in dp.decode()]
+    up = [F.interpolate(p, size=(2 * p.shape[-2], 2 * p.shape[-1]), mode="bilinear", align_corners=True)
+          for p in before]
+    dp.set_planes(up)
+    for a, b in zip(dp.decode(), up):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+def test_decoding_is_cached_without_grad_and_invalidated_by_updates():
+    dp = DarePlanes(DarePlaneConfig(), planes(dtype=torch.float32))
+    with torch.no_grad():
+        a = dp.planes()
+        b = dp.planes()
+        assert a[0] is b[0]  # cached
+        dp.lowpass[0].add_(1.0)  # an in-place update bumps the version counter
+        c = dp.planes()
+    assert c[0] is not a[0]
+    torch.testing.assert_close(c[0] - a[0], torch.ones_like(a[0]), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("kind,baseline", [("dynamic", "hexplane"), ("static", "tensorf")])
+@pytest.mark.parametrize("preset", ["quick", "paper"])
+def test_darenerf_differs_from_its_baseline_only_in_the_planes(kind, baseline, preset):
+    scene = default_scene_info(kind)
+    dare = registry.method("darenerf").make_config(preset, scene)
+    base = registry.method(baseline).make_config(preset, scene)
+    assert isinstance(dare.model.field.planes, DarePlaneConfig)
+    dare.model.field.planes = DensePlaneConfig()
+    dare.method_name = base.method_name
+    assert serialize.to_dict(dare) == serialize.to_dict(base)
+    # and the built fields have exactly the baseline's parameters (same seed -> same tensors)
+    ctx = FieldContext(dynamic=kind == "dynamic", num_times=8, grid_reso=(12, 14, 10), time_reso=6)
+    torch.manual_seed(3)
+    fa = dare.model.field.setup(context=ctx)
+    torch.manual_seed(3)
+    fb = base.model.field.setup(context=ctx)
+    sa, sb = fa.state_dict(), fb.state_dict()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert torch.equal(sa[k], sb[k]), k
+
+
+def test_dare_field_starts_equal_to_the_dense_field():
+    """Same seed: the DaRe field's decoded planes equal HexPlane's initial planes, so both start identical."""
+    scene = default_scene_info("dynamic")
+    dare = registry.method("darenerf").make_config("quick", scene).model.field
+    dense = dataclasses.replace(dare, planes=DensePlaneConfig())
+    ctx = FieldContext(dynamic=True, num_times=8, grid_reso=(12, 16, 10), time_reso=6)
+    torch.manual_seed(5)
+    fa = dare.setup(context=ctx)
+    torch.manual_seed(5)
+    fb = dense.setup(context=ctx)
+    x = torch.rand(100, 3) * 2 - 1
+    t = torch.rand(100, 1) * 2 - 1
+    d = F.normalize(torch.randn(100, 3), dim=-1)
+    with torch.no_grad():
+        sa, sb = fa.prepare(), fb.prepare()
+        torch.testing.assert_close(fa.density(sa, x, t), fb.density(sb, x, t), atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(fa.color(sa, x, t, d), fb.color(sb, x, t, d), atol=1e-5, rtol=1e-5)
