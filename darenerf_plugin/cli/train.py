@@ -82,9 +82,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[darenerf] finished {cfg.max_steps} steps: {run}")
 
 
-def entrypoint() -> None:
+def entrypoint(argv: list[str] | None = None) -> None:
     with cli_errors(PROG):
-        main()
+        main(argv)
 
 
 if __name__ == "__main__":
