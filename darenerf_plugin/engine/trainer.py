@@ -137,7 +137,7 @@ class Trainer:
             loss = loss * float("nan")
         self.optimizer.zero_grad(set_to_none=True)
         ok = bool(torch.isfinite(loss))
-        if ok:
+        if ok and loss.requires_grad:  # a batch whose rays all miss the box has no graph: nothing to learn
             loss.backward()
             ok = self._grads_finite()
         if not ok:

@@ -14,16 +14,21 @@ def undistort_points(
 
     Fixed-point iteration as in OpenCV's ``cvUndistortPoints``: x = (xd - dx(x)) / radial(x). Converges for the
     mild distortion of photographs (|k1| r^2 well below 1); 20 iterations give < 1e-7 px residuals there.
+    As in OpenCV (undistortPoints regression 14583), a point whose iterate reaches a non-positive (or non-finite)
+    radial factor has no inverse there: it keeps its distorted coordinates instead of dividing by zero (NaN).
     """
     k1, k2, p1, p2 = dist.unbind(-1)
     x, y = xd.clone(), yd.clone()
+    ok = torch.ones_like(xd, dtype=torch.bool)
     for _ in range(iterations):
         r2 = x * x + y * y
         radial = 1 + k1 * r2 + k2 * r2 * r2
+        ok = ok & (radial > 0)
+        radial = torch.where(ok, radial, torch.ones_like(radial))
         dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
         dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        x = (xd - dx) / radial
-        y = (yd - dy) / radial
+        x = torch.where(ok, (xd - dx) / radial, xd)
+        y = torch.where(ok, (yd - dy) / radial, yd)
     return x, y
 
 

@@ -22,8 +22,10 @@ def render_weights(
     """
     tau = sigma * deltas
     alpha = -torch.expm1(-tau)
-    excl = torch.cumsum(tau, dim=-1) - tau
-    # cumsum - tau can go slightly negative by round-off; clamp so that T never exceeds 1
+    # exclusive sum from the preceding samples only: cumsum(tau) - tau cancels catastrophically when tau_i dwarfs
+    # the sum in front of it (0.5 + 1e7 rounds to 1e7 in float32, so T_i became 1) and is inf - inf = NaN for an
+    # infinite density (tests/numerics/test_volume_extremes.py)
+    excl = torch.cat([torch.zeros_like(tau[..., :1]), torch.cumsum(tau[..., :-1], dim=-1)], dim=-1)
     trans = torch.exp(-excl.clamp(min=0))
     return trans * alpha, alpha
 

@@ -226,14 +226,16 @@ class RadianceModel(Model):
         sigma = torch.zeros_like(z)
         if bool(valid.any()):
             tv = times[valid][:, None] if times is not None else None
-            sigma = sigma.masked_scatter(valid, self.field.density(state, xn[valid], tv))
+            # .to(): under autocast the field returns float16 / bfloat16; masked_scatter needs equal dtypes, and the
+            # weights and compositing stay in the rays' precision
+            sigma = sigma.masked_scatter(valid, self.field.density(state, xn[valid], tv).to(sigma.dtype))
         weights, _ = render_weights(sigma, deltas * dnorm[:, None] * self.config.distance_scale)
         app = weights > self.config.weight_threshold
         rgb = torch.zeros(*z.shape, 3, device=z.device, dtype=z.dtype)
         if bool(app.any()):
             ta = times[app][:, None] if times is not None else None
             dirs = viewdirs[:, None, :].expand(-1, n_used, -1)[app]
-            rgb = rgb.masked_scatter(app[..., None], self.field.color(state, xn[app], ta, dirs))
+            rgb = rgb.masked_scatter(app[..., None], self.field.color(state, xn[app], ta, dirs).to(rgb.dtype))
         color, acc, depth = composite(weights, rgb, z, batch.background)
         return {"rgb": color, "accumulation": acc, "depth": depth, "_state": state,  # type: ignore[dict-item]
                 "num_samples": valid.sum()}
