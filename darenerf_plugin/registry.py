@@ -85,7 +85,9 @@ class DataParserSpecification:
     priority: int = 0
 
 
+@functools.lru_cache(maxsize=None)
 def _entry_points(group: str) -> dict[str, metadata.EntryPoint]:
+    """Entry points of a group (cached: scanning package metadata costs milliseconds per call)."""
     eps = {}
     for ep in metadata.entry_points(group=group):
         eps.setdefault(ep.name, ep)  # first distribution on sys.path wins, as import does
@@ -210,4 +212,5 @@ def describe(obj: Any) -> str:
 def clear_cache() -> None:
     """Forget loaded plugins (tests that install a plugin at run time call this)."""
     _load.cache_clear()
+    _entry_points.cache_clear()
     _WARNED.clear()

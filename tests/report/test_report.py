@@ -1,0 +1,301 @@
+"""darenerf-report on a micro scene: budget clock and order, step checkpoints, resume and refusal, JSON -> md/png
+consistency, and the config changes of every ablation mode."""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from darenerf_plugin.data.scene import default_scene_info
+from darenerf_plugin.engine.loading import load_run
+from darenerf_plugin.errors import ConfigError, UserError
+from darenerf_plugin.planes.dare import DarePlaneConfig
+from darenerf_plugin.planes.dense import DensePlaneConfig
+from darenerf_plugin.report import render
+from darenerf_plugin.report.edits import SetWaveletLevels
+from darenerf_plugin.report.modes import MODES, ModeContext, Variant, baseline_for, build_variants, parse_values
+from darenerf_plugin.report.runner import ReportSettings, VariantRunner, run_report, variant_config
+
+MICRO = ("--datamanager.batch-size", "64", "--model.grid.init-voxels", "4096", "--model.grid.final-voxels", "13824",
+         "--model.grid.upsample-steps", "3", "--model.occupancy.update-steps", "3", "--model.grid.time-init", "4",
+         "--model.grid.time-final", "6", "--log-every", "1")
+BUDGETS = (0.6, 1.2)
+
+
+def settings(**kw):
+    base = dict(budgets=BUDGETS, steps=(2,), threads=1, train_args=MICRO, eval_images=1, lpips="none",
+                max_overhead=1000.0)  # no cutting of evaluations at these tiny budgets
+    base.update(kw)
+    return ReportSettings(**base)
+
+
+def _write_blender_scene():
+    """tests/conftest.py's scene writer (loaded by path: the module-scoped fixtures here cannot use its
+    function-scoped fixtures, and --import-mode=importlib puts no tests/ folder on sys.path)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_darenerf_tests_conftest", Path(__file__).parents[1] / "conftest.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.write_blender_scene
+
+
+def _scene(tmp_path_factory):
+    return _write_blender_scene()(tmp_path_factory.mktemp("scene") / "dyn", dynamic=True)
+
+
+@pytest.fixture(scope="module")
+def report_run(tmp_path_factory):
+    scene = _scene(tmp_path_factory)
+    out = tmp_path_factory.mktemp("report") / "out"
+    variants = [Variant("darenerf", "darenerf"), Variant("hexplane", "hexplane")]
+    report = run_report("compare", "test report", MODES["compare"].summary_columns, scene, out, variants,
+                        settings(), quiet=True)
+    return scene, out, variants, report
+
+
+def test_budgets_are_evaluated_in_order_on_the_training_clock(report_run):
+    scene, out, variants, report = report_run
+    assert report["complete"] and [v["name"] for v in report["variants"]] == ["darenerf", "hexplane"]
+    for entry in report["variants"]:
+        assert entry["status"] == "finished" and entry["stop_reason"] == "budget"
+        evals = entry["evaluations"]
+        budget_evals = [(t["value"], e) for e in evals for t in e["triggers"] if t["kind"] == "budget"]
+        assert [b for b, _ in budget_evals] == list(BUDGETS)
+        for b, e in budget_evals:
+            assert e["train_seconds"] >= b  # the clock had crossed the budget when it was evaluated
+        # evaluations in training order, clock and step increasing; the largest budget is the final one
+        assert [e["step"] for e in evals] == sorted(e["step"] for e in evals)
+        assert [e["train_seconds"] for e in evals] == sorted(e["train_seconds"] for e in evals)
+        assert evals[-1]["final"] and evals[-1]["triggers"][-1] == {"kind": "budget", "value": BUDGETS[-1]}
+        assert sum(e["final"] for e in evals) == 1
+        step_evals = [e for e in evals if any(t["kind"] == "step" for t in e["triggers"])]
+        assert len(step_evals) == 1 and step_evals[0]["step"] == 2
+        # a budget evaluation is on the first step past the budget: one step earlier was still under it
+        for b, e in budget_evals:
+            earlier = [x for x in evals if x["step"] < e["step"]]
+            assert all(x["train_seconds"] < b for x in earlier)
+        assert all(e["psnr"] is not None and 0 < e["psnr"] < 60 for e in evals)
+        # checkpoints at the first and the final evaluation only (default)
+        assert [bool(e["checkpoint"]) for e in evals] == [True] + [False] * (len(evals) - 2) + [True]
+        assert all(e["dense_bytes"] > 0 and not e["shrunk"] for e in evals)
+        # checkpoints: the curve subset (1 image); the final one: every test image (2), the subset included
+        assert [e["num_images"] for e in evals] == [1] * (len(evals) - 1) + [2]
+        assert all(e["curve"]["image_ids"] == [0] for e in evals)
+        t = entry["timing"]
+        assert t["train_seconds"] == evals[-1]["train_seconds"] and t["steps"] == evals[-1]["step"]
+        assert t["wall_seconds"] >= t["train_seconds"] + t["eval_seconds"]
+
+
+def test_run_folders_are_kept_and_load(report_run):
+    scene, out, variants, report = report_run
+    for entry in report["variants"]:
+        run = out / entry["run_dir"]
+        final = entry["evaluations"][-1]
+        assert (run / final["checkpoint"]).is_file()
+        loaded = load_run(run, device="cpu")
+        assert loaded.step == final["step"] and loaded.train_seconds == pytest.approx(final["train_seconds"])
+        planes = loaded.config.model.field.planes
+        assert isinstance(planes, DarePlaneConfig if entry["method"] == "darenerf" else DensePlaneConfig)
+    dare, hex_ = report["variants"]
+    # same seed, same data: at step 2 both have seen the same batches; DaRe planes hold 4x the plane values
+    assert dare["evaluations"][0]["dense_bytes"] > hex_["evaluations"][0]["dense_bytes"]
+
+
+def test_json_renders_to_the_same_md_and_png(report_run, tmp_path):
+    scene, out, variants, report = report_run
+    saved = json.loads((out / "report.json").read_text())
+    paths = render.render_report(saved, tmp_path)
+    assert [p.name for p in paths] == [render.MD_FILE, render.TIME_PLOT, render.SIZE_PLOT]
+    for p in paths:
+        assert p.read_bytes() == (out / p.name).read_bytes(), p.name
+    # the tables show the JSON's numbers
+    md = (out / render.MD_FILE).read_text()
+    section = md.split("## PSNR at each wall-clock budget")[1].split("\n\n")[1]
+    rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]] for r in section.splitlines()[2:]}
+    for entry in saved["variants"]:
+        want = [f"{e['curve']['psnr']:.2f}" for b in BUDGETS for e in entry["evaluations"]
+                if {"kind": "budget", "value": b} in e["triggers"]]
+        assert rows[entry["name"]] == want
+    summary = md.split("## Summary")[1].split("\n\n")[1]
+    for entry in saved["variants"]:
+        line = next(r for r in summary.splitlines() if r.startswith(f"| {entry['name']} |"))
+        assert f"| {entry['evaluations'][-1]['psnr']:.2f} |" in line
+    # the plots draw exactly series(report)
+    data = render.series(saved)
+    fig = render.figures(saved)[render.TIME_PLOT]
+    lines = [ln for ln in fig.axes[0].get_lines() if ln.get_label() in data]
+    assert [ln.get_label() for ln in lines] == [v["name"] for v in saved["variants"]]
+    for ln in lines:
+        xs, ys = ln.get_data()
+        assert list(xs) == data[ln.get_label()]["time"] and list(ys) == data[ln.get_label()]["psnr"]
+        entry = next(v for v in saved["variants"] if v["name"] == ln.get_label())
+        assert list(ys) == [e["curve"]["psnr"] for e in entry["evaluations"]]
+
+
+def test_rerun_reuses_finished_results_and_refuses_other_settings(report_run):
+    scene, out, variants, report = report_run
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("report_entry.json")}
+    again = run_report("compare", "test report", MODES["compare"].summary_columns, scene, out, variants, settings(),
+                       quiet=True)
+    assert [v["evaluations"] for v in again["variants"]] == [v["evaluations"] for v in report["variants"]]
+    assert all(v["sessions"] == 1 for v in again["variants"])
+    with pytest.raises(UserError, match="different settings.*budgets"):
+        run_report("compare", "test report", MODES["compare"].summary_columns, scene, out, variants,
+                   settings(budgets=(0.6, 2.0)), quiet=True, render=False)
+    with pytest.raises(UserError, match="holds a compare report"):
+        run_report("levels", "t", (), scene, out, variants, settings(), quiet=True, render=False)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("report_entry.json")} == before
+
+
+def test_an_interrupted_variant_resumes_from_its_last_evaluation(tmp_path_factory, monkeypatch):
+    scene = _scene(tmp_path_factory)
+    out = tmp_path_factory.mktemp("resume") / "out"
+    variants = [Variant("hexplane", "hexplane")]
+    real = VariantRunner.evaluate
+
+    def evaluate_then_crash(self, triggers, final, stop_reason=None):
+        real(self, triggers, final, stop_reason)
+        raise RuntimeError("simulated crash")
+
+    monkeypatch.setattr(VariantRunner, "evaluate", evaluate_then_crash)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        run_report("compare", "t", (), scene, out, variants, settings(steps=()), quiet=True, render=False)
+    entry = json.loads((out / "runs/hexplane/report_entry.json").read_text())
+    assert entry["status"] == "running" and len(entry["evaluations"]) == 1
+    first = entry["evaluations"][0]
+    monkeypatch.setattr(VariantRunner, "evaluate", real)
+    report = run_report("compare", "t", (), scene, out, variants, settings(steps=()), quiet=True, render=False)
+    (entry,) = report["variants"]
+    assert entry["status"] == "finished" and entry["sessions"] == 2
+    assert entry["evaluations"][0] == first
+    assert [t["value"] for e in entry["evaluations"] for t in e["triggers"]] == list(BUDGETS)
+    assert entry["evaluations"][1]["train_seconds"] >= BUDGETS[1] > first["train_seconds"]
+    assert "resumed from" in (out / "runs/hexplane/events.log").read_text()
+
+
+def test_max_steps_before_the_budget_ends_the_variant(tmp_path_factory):
+    scene = _scene(tmp_path_factory)
+    out = tmp_path_factory.mktemp("maxsteps") / "out"
+    report = run_report("compare", "t", MODES["compare"].summary_columns, scene, out, [Variant("hexplane", "hexplane")],
+                        settings(budgets=(1000.0,), steps=(2, 50), max_steps=4, compressed="all"), quiet=True)
+    (entry,) = report["variants"]
+    assert entry["stop_reason"] == "max_steps" and entry["timing"]["steps"] == 4
+    assert [e["step"] for e in entry["evaluations"]] == [2, 4] and entry["evaluations"][-1]["final"]
+    # the compressed size comes from darenerf_plugin.export when it is there (first evaluation: to measure its
+    # cost; final: the number); both evaluations checkpoint (the first one measures the cost of a checkpoint)
+    try:
+        from darenerf_plugin.export import write_model_file  # noqa: F401
+    except ImportError:
+        assert all(e["compressed_bytes"] is None and e["compressed_error"] for e in entry["evaluations"])
+    else:
+        assert all(0 < e["compressed_bytes"] < e["dense_bytes"] and e["compressed_error"] is None
+                   for e in entry["evaluations"])
+    assert all(e["checkpoint"] for e in entry["evaluations"])
+    md = (out / render.MD_FILE).read_text()
+    assert "†" in md and "budget not reached" in md
+
+
+# ------------------------------------------------------------------------------------------------- ablation configs
+@pytest.fixture(scope="module")
+def dyn_scene(tmp_path_factory):
+    return _scene(tmp_path_factory)
+
+
+_BASE_CONFIGS: dict = {}
+
+
+def _configs(mode, scene_path, values=None, methods=None):
+    """(variant, config) of a mode: each method's config parsed once (tyro is slow), the edits on a copy -- what
+    variant_config does (test_variant_config_applies_the_edits checks that it does)."""
+    import copy
+
+    from darenerf_plugin.report.edits import apply_all
+    from darenerf_plugin.report.modes import scene_info
+
+    ctx = ModeContext(scene_info(scene_path), "quick", methods, parse_values(mode, values))
+    out = []
+    for v in build_variants(mode, ctx):
+        key = (str(scene_path), v.method)
+        if key not in _BASE_CONFIGS:
+            _BASE_CONFIGS[key] = variant_config(Variant(v.method, v.method), scene_path, settings(), Path("/x"))
+        out.append((v, apply_all(copy.deepcopy(_BASE_CONFIGS[key]), v.edits)))
+    return out
+
+
+def _names(mode, scene_path, methods=None):
+    from darenerf_plugin.report.modes import scene_info
+
+    return [v.name for v in build_variants(mode, ModeContext(scene_info(scene_path), "quick", methods, None))]
+
+
+def test_compare_and_equal_time_derive_the_baseline_from_the_registry(dyn_scene):
+    assert _names("compare", dyn_scene) == ["darenerf", "darenerf-s", "hexplane"]
+    assert _names("equal-time", dyn_scene) == ["darenerf", "hexplane"]
+    assert _names("train-fraction", dyn_scene) == ["darenerf 75%", "darenerf 50%", "hexplane 75%", "hexplane 50%"]
+    assert baseline_for("darenerf", default_scene_info("dynamic")) == "hexplane"
+    assert baseline_for("darenerf-s", default_scene_info("dynamic")) == "hexplane"
+    assert baseline_for("darenerf", default_scene_info("static")) == "tensorf"
+    assert baseline_for("hexplane", default_scene_info("dynamic")) is None
+
+
+def test_variant_config_applies_the_edits(dyn_scene):
+    v = Variant("darenerf J=2", "darenerf", (SetWaveletLevels(2),))
+    cfg = variant_config(v, dyn_scene, settings(seed=7, max_steps=123), Path("/x/run"))
+    assert cfg.model.field.planes.levels == 2 and cfg.seed == 7 and cfg.max_steps == 123
+    assert cfg.threads == 1 and cfg.output_dir == Path("/x/run") and cfg.datamanager.batch_size == 64  # MICRO
+
+
+def test_ablation_variants_make_their_config_changes(dyn_scene):
+    levels = _configs("levels", dyn_scene)
+    for v, cfg in levels:
+        assert cfg.model.field.planes.levels == v.edits[0].levels and cfg.model.field.planes.masks is False
+    assert [cfg.model.field.planes.levels for _, cfg in levels] == [1, 2, 3]
+    masks = _configs("mask-weight", dyn_scene)
+    assert [cfg.model.field.planes.mask_weight for _, cfg in masks] == [1e-10, 5e-11, 2.5e-11, 0.0]
+    assert all(cfg.model.field.planes.masks for _, cfg in masks)
+    frac = _configs("train-fraction", dyn_scene)
+    assert [(v.method, cfg.datamanager.train_fraction) for v, cfg in frac] == [
+        ("darenerf", 0.75), ("darenerf", 0.5), ("hexplane", 0.75), ("hexplane", 0.5)]
+    filt = _configs("filters", dyn_scene)
+    assert [cfg.model.field.planes.biort for _, cfg in filt] == ["near_sym_a", "near_sym_b", "antonini", "legall"]
+    # nothing else changed: each variant differs from its method's config only where its edit says
+    import dataclasses
+
+    def diff(a, b, prefix=""):  # dotted names of the differing leaves (serialize.to_dict is slow)
+        if dataclasses.is_dataclass(a) and type(a) is type(b):
+            return [d for f in dataclasses.fields(a) for d in diff(getattr(a, f.name), getattr(b, f.name),
+                                                                   f"{prefix}{f.name}.")]
+        return [] if a == b else [prefix.rstrip(".")]
+
+    fields = {"SetWaveletLevels": ["model.field.planes.levels"], "SetBiort": ["model.field.planes.biort"],
+              "SetTrainFraction": ["datamanager.train_fraction"], "SetMaskWeight": ["model.field.planes.mask_weight"]}
+    for v, cfg in levels[1:2] + filt[1:2] + frac[:1] + frac[2:3] + masks[:1]:
+        ref = _BASE_CONFIGS[(str(dyn_scene), v.method)]
+        assert diff(ref, cfg) == fields[type(v.edits[0]).__name__]
+
+
+def test_values_and_edits_are_checked(dyn_scene):
+    with pytest.raises(ConfigError, match="not an integer"):
+        _configs("levels", dyn_scene, values=("two",))
+    with pytest.raises(ConfigError, match="needs DTCWT planes"):
+        _configs("levels", dyn_scene, methods=("hexplane",))
+    with pytest.raises(ConfigError, match="unknown level-1 filter"):
+        _configs("filters", dyn_scene, values=("haar",))
+    with pytest.raises(ConfigError, match="does not train dynamic"):
+        _configs("compare", dyn_scene, methods=("tensorf",))
+    assert SetWaveletLevels(3).describe() == "model.field.planes.levels = 3"
+
+
+def test_cli_parses_durations_and_renders_only(report_run, tmp_path, capsys):
+    from darenerf_plugin.cli.report import main, parse_duration
+
+    assert [parse_duration(t) for t in ("30", "90s", "1.5m", "10min", "1h")] == [30, 90, 90, 600, 3600]
+    with pytest.raises(ConfigError):
+        parse_duration("ten minutes")
+    scene, out, variants, report = report_run
+    before = (out / render.MD_FILE).read_bytes()
+    main(["--output", str(out), "--render-only"])
+    assert (out / render.MD_FILE).read_bytes() == before
+    assert re.search(r"wrote .*report\.md", capsys.readouterr().out)
