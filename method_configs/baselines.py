@@ -12,12 +12,22 @@ from __future__ import annotations
 import dataclasses
 
 from darenerf_plugin.data.datamanager import DataManagerConfig
+from darenerf_plugin.data.importance import HierarchicalSamplerConfig
 from darenerf_plugin.data.scene import SceneInfo
 from darenerf_plugin.engine.train_config import OptimizerConfig, TrainConfig
 from darenerf_plugin.fields.mlp import ColorMLPConfig
 from darenerf_plugin.fields.plane_field import PlaneFieldConfig
 from darenerf_plugin.models.radiance import GridScheduleConfig, OccupancyConfig, RadianceModelConfig
 from darenerf_plugin.registry import MethodSpecification
+
+
+# Quick presets of the forward-facing families, sized from single-thread CPU seconds per step at batch 1024 and
+# 64 NDC samples before any empty-space skipping: shelf (200x150, 21 views) 0.25-0.28 s, kitchen (128x96, 5 x 30
+# frames) 0.33-0.37 s; with two threads and the occupancy grid culling, about 10 minutes in all.
+QUICK_LLFF_STEPS = 3000
+QUICK_PLENOPTIC_STEPS = 2500
+QUICK_NDC_SAMPLES = 64  # NDC rays cross the whole frustum: the grid rule would give ~230 (64^3) to ~700 (192^3)
+QUICK_BATCH = 1024
 
 
 def scaled(steps: tuple[int, ...], factor: float) -> tuple[int, ...]:
@@ -48,7 +58,7 @@ def tensorf_config(preset: str, scene: SceneInfo) -> TrainConfig:
                                  mlp=ColorMLPConfig(feature_pe=0, view_pe=0))
         grid = GridScheduleConfig(init_voxels=128**3, final_voxels=640**3, upsample_steps=(2000, 3000, 4000, 5500))
         occ = OccupancyConfig(update_steps=(2500, 4000, 6000, 11000, 16000, 21000), shrink_box=False)
-        steps = 25000
+        steps = 30000  # supplementary E.3: 30k steps for all static sets (TensoRF's flower.txt has 25k)
         model = RadianceModelConfig(field=field, grid=grid, occupancy=occ)
     else:
         # TensoRF lego.txt / supplementary E.3 (VM-192 at 300^3); alpha masks at the supplementary's steps
@@ -62,7 +72,7 @@ def tensorf_config(preset: str, scene: SceneInfo) -> TrainConfig:
                       datamanager=DataManagerConfig(batch_size=4096),
                       optim=OptimizerConfig(reset_on_upsample=True))
     if preset == "quick":
-        cfg = _quick_static(cfg, family)
+        cfg = _quick_llff(cfg) if family == "llff" else _quick_static(cfg, family)
     return cfg
 
 
@@ -80,6 +90,23 @@ def _quick_static(cfg: TrainConfig, family: str) -> TrainConfig:
     return cfg
 
 
+def _quick_llff(cfg: TrainConfig) -> TrainConfig:
+    """~10 minutes on 2 CPU cores for a ~200x150, ~20-image LLFF scene (the shelf): NDC rays cross the whole
+    frustum, so the sample count per ray is fixed (not the grid rule's ~230 at 64^3) and the occupancy grid starts
+    skipping empty space early; the same schedule shape as the paper preset, compressed."""
+    m = cfg.model
+    assert isinstance(m, RadianceModelConfig)
+    steps = QUICK_LLFF_STEPS
+    f = steps / cfg.max_steps
+    m.grid = dataclasses.replace(m.grid, init_voxels=64**3, final_voxels=192**3,
+                                 upsample_steps=scaled(m.grid.upsample_steps, f * 2))
+    m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps[:4], f * 2))
+    m.ndc_samples = QUICK_NDC_SAMPLES
+    cfg.max_steps = steps
+    cfg.datamanager.batch_size = QUICK_BATCH
+    return cfg
+
+
 def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
     """HexPlane (Slim: multiply-concat fusion, plain density) on a dynamic scene."""
     family = dynamic_family(scene)
@@ -89,10 +116,18 @@ def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
         field = PlaneFieldConfig(density_components=(24, 24, 24), app_components=(48, 48, 48),
                                  density_activation="relu", tv_spatial=1e-5, tv_temporal=2e-5,
                                  mlp=ColorMLPConfig(feature_pe=0, view_pe=0))
+        # time grid 31 -> 300 as HexPlane nv3d.yaml (the supplementary gives none); log-spaced over the three
+        # upsamplings that is 67 -> 144 -> 300, HexPlane's 66 -> 141 -> 300
         grid = GridScheduleConfig(init_voxels=64**3, final_voxels=512**3, upsample_steps=(20000, 40000, 70000),
-                                  time_init=150, time_final=300)
+                                  time_init=31, time_final=300)
         occ = OccupancyConfig(update_steps=(30000, 50000, 80000), shrink_box=False)
         steps = 100000
+        # DyNeRF hierarchical training as DaReNeRF runs it (supplementary E.1): ISG gamma 0.02 on keyframes
+        # (10k), ISG gamma 0.02 (50k), IST with floor 0.2 (40k); keyframes every 30 frames (HexPlane key_f_num).
+        # One weight per 2x2 block at 1352x1014, as K-Planes' recipe (weights at 4x down, used at 2x): 0.4 GB of
+        # float32 running sums per camera and weight kind instead of 1.6 GB
+        sampler = HierarchicalSamplerConfig(stage_fractions=(0.1, 0.5, 0.4), isg_gamma_stage1=0.02,
+                                            isg_gamma_stage2=0.02, ist_alpha=0.2, keyframe_every=30, weight_block=2)
     else:
         # HexPlane dnerf_slim.yaml / supplementary E.2: R = 48 / 24, 32^3 -> 200^3 at 3k/6k/9k, emptiness at
         # 4k/8k/10k, 25k steps, TV 1e-4 (HexPlane default), time grid 16 -> 24
@@ -102,11 +137,13 @@ def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
                                   time_init=16, time_final=24)
         occ = OccupancyConfig(update_steps=(4000, 8000, 10000), shrink_box=False)
         steps = 25000
+        sampler = None
     model = RadianceModelConfig(field=field, grid=grid, occupancy=occ)
+    dm = DataManagerConfig(batch_size=4096) if sampler is None else DataManagerConfig(batch_size=4096, sampler=sampler)
     cfg = TrainConfig(method_name="hexplane", preset=preset, max_steps=steps, model=model,
-                      datamanager=DataManagerConfig(batch_size=4096), optim=OptimizerConfig(reset_on_upsample=False))
+                      datamanager=dm, optim=OptimizerConfig(reset_on_upsample=False))
     if preset == "quick":
-        cfg = _quick_dynamic(cfg, scene)
+        cfg = _quick_plenoptic(cfg, scene) if family == "plenoptic" else _quick_dynamic(cfg, scene)
     return cfg
 
 
@@ -122,6 +159,28 @@ def _quick_dynamic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
     m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8)
     cfg.max_steps = steps
     cfg.datamanager.batch_size = 2048
+    return cfg
+
+
+def _quick_plenoptic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
+    """~10 minutes on 2 CPU cores for a 128x96, 6-camera, 30-frame video (the kitchen scene): fixed NDC sample
+    count, a small grid, time grid about half the frame count, and the hierarchical sampler with about ten
+    keyframes (the paper's 300 frames / 30)."""
+    m = cfg.model
+    assert isinstance(m, RadianceModelConfig)
+    steps = QUICK_PLENOPTIC_STEPS
+    f = steps / cfg.max_steps
+    t_final = max(8, min(m.grid.time_final, scene.num_times // 2))
+    m.grid = dataclasses.replace(m.grid, init_voxels=32**3, final_voxels=128**3,
+                                 upsample_steps=scaled(m.grid.upsample_steps, f),
+                                 time_init=max(4, t_final // 2), time_final=t_final)
+    m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8)
+    m.ndc_samples = QUICK_NDC_SAMPLES
+    sampler = cfg.datamanager.sampler
+    assert isinstance(sampler, HierarchicalSamplerConfig)
+    cfg.datamanager.sampler = dataclasses.replace(sampler, keyframe_every=max(1, scene.num_times // 10), weight_block=1)
+    cfg.max_steps = steps
+    cfg.datamanager.batch_size = QUICK_BATCH
     return cfg
 
 

@@ -119,7 +119,7 @@ class DataManager:
     """
 
     def __init__(self, config: DataManagerConfig, train: DataparserOutputs, test: DataparserOutputs | None,
-                 max_steps: int, device: torch.device, cache_dir: str | None = None):
+                 max_steps: int, device: torch.device, cache_dir: str | None = None, training: bool = True):
         self.config = config
         self.device = device
         if not 0 < config.train_fraction <= 1:
@@ -134,9 +134,11 @@ class DataManager:
         self.test = test
         self.plan = plan_rays(config, train)
         self.notes.extend(self.plan.notes)
-        candidates = self._box_candidates()
-        self.sampler = config.sampler.setup(data=train, context=SamplerContext(max_steps, candidates, cache_dir))
-        self.notes.append(("pixel sampler", self.sampler.describe(), ""))
+        self.sampler = None
+        if training:  # evaluation and rendering draw no training batches
+            candidates = self._box_candidates()
+            self.sampler = config.sampler.setup(data=train, context=SamplerContext(max_steps, candidates, cache_dir))
+            self.notes.append(("pixel sampler", self.sampler.describe(), ""))
         self.generator = torch.Generator().manual_seed(0)
 
     def seed(self, seed: int) -> None:
@@ -183,6 +185,8 @@ class DataManager:
 
     def next_batch(self, step: int) -> RayBatch:
         """A training batch for ``step``."""
+        if self.sampler is None:
+            raise RuntimeError("this datamanager was built for evaluation (training=False)")
         flat = self.sampler.sample(self.config.batch_size, step, self.generator)
         h, w = self.train.images.hw
         img, rem = flat // (h * w), flat % (h * w)

@@ -72,7 +72,7 @@ class Pipeline:
             self.train.images.load_all()  # decode now: a corrupt image fails before anything is written
         self.datamanager: DataManager = config.datamanager.setup(
             train=self.train, test=self.test, max_steps=config.max_steps, device=device,
-            cache_dir=None if cache_dir is None else str(cache_dir))
+            cache_dir=None if cache_dir is None else str(cache_dir), training=training)
         plan = self.datamanager.plan
         ctx = ModelContext(scene_box=plan.box, near=plan.near, far=plan.far, ndc=plan.ndc,
                            dynamic=self.train.dynamic, num_times=self.train.num_times, max_steps=config.max_steps)

@@ -170,7 +170,8 @@ class RadianceModel(Model):
         state = self.field.prepare()
         reso = tuple(min(int(r), self.config.occupancy.max_reso) for r in self.reso.tolist())
         times = torch.linspace(-1, 1, self.config.occupancy.num_times) if self.context.dynamic else None
-        world_step, _ = samples_for_box(self.aabb[1] - self.aabb[0], self.reso, self.config.step_ratio, 1 << 30)
+        # opacity over one sampling step, as the renderer will see it (in NDC the step is in t units)
+        world_step, _ = self._step_and_samples()
         ok = self.occupancy.update(lambda x, t: self.field.density(state, x, t), reso, world_step,
                                    self.config.distance_scale, self.config.occupancy.threshold,
                                    None if times is None else times.to(self.aabb.device))
