@@ -329,17 +329,16 @@ class Level1Kernels(NamedTuple):
     """Depthwise correlation kernels of the two level-1 passes (see :func:`level1_kernels`)."""
 
     two: Tensor  # (2, k): [f0, f1] reversed, zero-padded to the common odd length k
-    four: Tensor  # (4, k): [f0, f1 / sqrt2, f1 / sqrt2, f0 / sqrt2] for the bands in FUSED_ORDER (ll, lh, hh, hl)
+    four: Tensor  # (4, k): [f0, f1 / sqrt2, f0 / sqrt2, f1 / sqrt2] for the bands (ll, lh, hl, hh)
     pad: int  # k // 2
 
 
 def level1_kernels(f0: Tensor, f1: Tensor) -> Level1Kernels:
     """Kernels for the fused level-1 passes from a lowpass/highpass pair (odd lengths).
 
-    ``two`` filters one image into (lowpass, highpass); ``four`` filters the four bands of the other direction, in
-    the order (ll, lh, hh, hl), with the q2c / c2q factor 1/sqrt(2) folded into the three highpass bands so the fused
-    q2c / c2q are pure sums and differences. That band order puts the z1 subbands of (lh, hh, hl) in orientation slots
-    (0, 1, 2) and their z2 in (5, 4, 3), so q2c / c2q run on all three bands at once (fewer, larger ops). The reference's ``colfilter`` is a convolution; correlation with the reversed taps is
+    ``two`` filters one image into (lowpass, highpass); ``four`` filters the four bands (ll, lh, hl, hh) of the other
+    direction, with the q2c / c2q factor 1/sqrt(2) folded into the three highpass bands so the fused q2c / c2q are
+    pure sums and differences. The reference's ``colfilter`` is a convolution; correlation with the reversed taps is
     the same thing. Shorter filters are centred in the common length (both lengths are odd).
 
     For a symmetric filter, "extend symmetrically, then correlate" is a self-adjoint operator (its matrix
@@ -357,7 +356,7 @@ def level1_kernels(f0: Tensor, f1: Tensor) -> Level1Kernels:
 
     c0, c1 = centred(f0), centred(f1)
     two = torch.stack((c0, c1))
-    four = torch.stack((c0, c1 * _SQRT_HALF, c1 * _SQRT_HALF, c0 * _SQRT_HALF))
+    four = torch.stack((c0, c1 * _SQRT_HALF, c0 * _SQRT_HALF, c1 * _SQRT_HALF))
     return Level1Kernels(two=two, four=four, pad=k // 2)
 
 
@@ -374,7 +373,7 @@ def chunk_planes(b: int, per_item_bytes: int, device: torch.device) -> int:
 def level1_analysis(x: Tensor, kernels: Level1Kernels) -> tuple[Tensor, Tensor]:
     """Level-1 forward DTCWT of even-sized images, fused; not differentiable.
 
-    Filters along W into (lo, hi), then along H, giving ll, lh, hh, hl at full resolution (no decimation, as in
+    Filters along W into (lo, hi), then along H, giving ll, lh, hl, hh at full resolution (no decimation, as in
     Kingsbury's level 1), then q2c on the three highpass bands.
 
     Args:
@@ -401,7 +400,7 @@ def level1_analysis(x: Tensor, kernels: Level1Kernels) -> tuple[Tensor, Tensor]:
         pw[..., p : p + ww].copy_(xs.unsqueeze(1).expand(n, 2, hh_, ww))
         fill_sym_edges_(pw, 3, p)
         y1 = F.conv2d(pw.view(1, 2 * n, hh_, ww + 2 * p), w_two.view(2 * n, 1, 1, -1), groups=2 * n)
-        # Pass 2, along H: each of (lo, hi) duplicated into 2 channels of an H-padded buffer -> (ll, lh, hh, hl).
+        # Pass 2, along H: each of (lo, hi) duplicated into 2 channels of an H-padded buffer -> (ll, lh, hl, hh).
         ph = x.new_empty(n, 2, 2, hh_ + 2 * p, ww)
         ph[..., p : p + hh_, :].copy_(y1.view(n, 2, 1, hh_, ww).expand(n, 2, 2, hh_, ww))
         fill_sym_edges_(ph, 3, p)
@@ -437,14 +436,14 @@ def level1_synthesis(ll: Tensor, yh: Tensor, kernels: Level1Kernels) -> Tensor:
         n = min(cb, bsz - s)
         if n != cb:
             w_two, w_four = _repeat_kernels(two, four, n)
-        # Pass 1, along H: (ll, lh, hh, hl) in the interior of an H-padded buffer.
+        # Pass 1, along H: (ll, lh, hl, hh) in the interior of an H-padded buffer.
         ph = ll.new_empty(n, 4, hh_ + 2 * p, ww)
         ph[:, 0, p : p + hh_].copy_(ll[s : s + n])
         _c2q_into(yh[s : s + n], ph[:, 1:, p : p + hh_])
         fill_sym_edges_(ph, 2, p)
         y1 = F.conv2d(ph.view(1, 4 * n, hh_ + 2 * p, ww), w_four.view(4 * n, 1, -1, 1), groups=4 * n)
         y1 = y1.view(n, 2, 2, hh_, ww)
-        # Pass 2, along W: the sums (ll*g0 + lh*g1, hh*g1 + hl*g0) written into a W-padded buffer.
+        # Pass 2, along W: the sums (ll*g0 + lh*g1, hl*g0 + hh*g1) written into a W-padded buffer.
         pw = ll.new_empty(n, 2, hh_, ww + 2 * p)
         torch.add(y1[:, :, 0], y1[:, :, 1], out=pw[..., p : p + ww])
         fill_sym_edges_(pw, 3, p)
@@ -459,31 +458,27 @@ def _repeat_kernels(two: Tensor, four: Tensor, n: int) -> tuple[Tensor, Tensor]:
 
 
 def _q2c_into(bands: Tensor, yh: Tensor) -> None:
-    """Unscaled q2c of (B, 3, H, W) bands in the order (lh, hh, hl) written into yh (B, 6, H/2, W/2, 2).
+    """Unscaled q2c of (B, 3, H, W) bands (lh, hl, hh) written into yh (B, 6, H/2, W/2, 2).
 
-    The 1/sqrt(2) is folded into the kernels. In this band order z1 goes to slots (0, 1, 2) (a view of yh) and z2
-    to slots (5, 4, 3), i.e. reversed, written through a small temporary.
+    The 1/sqrt(2) is folded into the kernels. Four strided elementwise ops per band: measured ~2x faster than
+    building (d, -c) with ``flip`` and combining complex pairs.
     """
     b, _, h2, w2 = bands.shape
     q = bands.reshape(b, 3, h2 // 2, 2, w2 // 2, 2)
-    a, bb, c, d = q[:, :, :, 0, :, 0], q[:, :, :, 0, :, 1], q[:, :, :, 1, :, 0], q[:, :, :, 1, :, 1]
-    z1 = yh[:, 0:3]
-    torch.sub(a, d, out=z1[..., 0])  # z1 = (a - d) + i (b + c)
-    torch.add(bb, c, out=z1[..., 1])
-    z2 = torch.empty_like(z1)
-    torch.add(a, d, out=z2[..., 0])  # z2 = (a + d) + i (b - c)
-    torch.sub(bb, c, out=z2[..., 1])
-    yh[:, 3:6].copy_(z2.flip(1))
+    for j, (s1, s2) in enumerate(BAND_SLOTS):
+        a, bb, c, d = q[:, j, :, 0, :, 0], q[:, j, :, 0, :, 1], q[:, j, :, 1, :, 0], q[:, j, :, 1, :, 1]
+        torch.sub(a, d, out=yh[:, s1, ..., 0])  # z1 = (a - d) + i (b + c)
+        torch.add(bb, c, out=yh[:, s1, ..., 1])
+        torch.add(a, d, out=yh[:, s2, ..., 0])  # z2 = (a + d) + i (b - c)
+        torch.sub(bb, c, out=yh[:, s2, ..., 1])
 
 
 def _c2q_into(yh: Tensor, bands: Tensor) -> None:
-    """Unscaled c2q of yh (B, 6, h, w, 2) written into the (B, 3, 2h, 2w) view ``bands`` (order lh, hh, hl).
-
-    Band k pairs slot k (w1) with slot 5 - k (w2): (lh: 0, 5), (hh: 1, 4), (hl: 2, 3).
-    """
+    """Unscaled c2q of yh (B, 6, h, w, 2) written into the (B, 3, 2h, 2w) view ``bands`` (lh, hl, hh)."""
     b, _, h, w, _ = yh.shape
     q = bands.unflatten(2, (h, 2)).unflatten(4, (w, 2))  # (B, 3, h, 2, w, 2) view of the buffer
-    w1, w2 = yh[:, 0:3], yh[:, 3:6].flip(1)
-    torch.add(w1, w2, out=q[:, :, :, 0])  # (a, b) = (r1 + r2, i1 + i2)
-    torch.sub(w1[..., 1], w2[..., 1], out=q[:, :, :, 1, :, 0])  # c = i1 - i2
-    torch.sub(w2[..., 0], w1[..., 0], out=q[:, :, :, 1, :, 1])  # d = r2 - r1
+    for j, (s1, s2) in enumerate(BAND_SLOTS):
+        w1, w2 = yh[:, s1], yh[:, s2]
+        torch.add(w1, w2, out=q[:, j, :, 0])  # (a, b) = (r1 + r2, i1 + i2)
+        torch.sub(w1[..., 1], w2[..., 1], out=q[:, j, :, 1, :, 0])  # c = i1 - i2
+        torch.sub(w2[..., 0], w1[..., 0], out=q[:, j, :, 1, :, 1])  # d = r2 - r1
