@@ -26,15 +26,24 @@ class EvalArgs:
     """Where to render."""
     chunk: int = 8192
     """Rays per rendering chunk."""
+    compressed: Literal["auto", "on", "off"] = "auto"
+    """Also write the compressed model file (<run>/model.drnf, as darenerf-export) and report its size
+    (results.model_bytes_compressed), the PSNR of the model reloaded from it (results.psnr_compressed) and, for
+    masked models, results.mask_kept_fraction. auto: on for DaRe planes, off for dense planes."""
 
 
 def main(args: EvalArgs) -> Path:
     from darenerf_plugin.engine.evaluate import evaluate, write_eval
     from darenerf_plugin.engine.loading import load_run
+    from darenerf_plugin.export.evaluation import compressed_results, has_dare_planes
+    from darenerf_plugin.export.model_file import SUFFIX
 
     run = run_dir_arg(args.run)
     loaded = load_run(run, device=args.device)
-    result = evaluate(loaded, chunk=args.chunk)
+    extra = None
+    if args.compressed == "on" or (args.compressed == "auto" and has_dare_planes(loaded)):
+        extra = compressed_results(loaded, run / f"model{SUFFIX}", chunk=args.chunk)
+    result = evaluate(loaded, chunk=args.chunk, extra_results=extra)
     out = args.output or run / "eval.json"
     write_eval(result, out)
     r = result["results"]
@@ -42,6 +51,10 @@ def main(args: EvalArgs) -> Path:
     print(f"{result['method_name']} on {result['experiment_name']} ({result['num_images']} test images, "
           f"step {result['steps']}): PSNR {fmt(r['psnr'], 2)}  SSIM {fmt(r['ssim'])}  D-SSIM {fmt(r['dssim'], 4)}  "
           f"LPIPS alex {fmt(r['lpips_alex'])} vgg {fmt(r['lpips_vgg'])}")
+    if extra is not None:
+        kept = f", kept {fmt(r['mask_kept_fraction'], 4)}" if "mask_kept_fraction" in r else ""
+        print(f"  compressed: {r['model_bytes_compressed']} bytes (dense fp32 {r['model_bytes_dense']}){kept}, "
+              f"PSNR {fmt(r['psnr_compressed'], 2)}")
     for net, why in result["lpips_unavailable"].items():
         print(f"  LPIPS {net}: null ({why})")
     print(f"  -> {out}")

@@ -1,0 +1,67 @@
+"""``darenerf-export --run DIR [--output PATH]``: write a trained run's compressed model file."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from darenerf_plugin.cli.common import cli_errors, run_dir_arg
+
+PROG = "darenerf-export"
+
+
+@dataclasses.dataclass
+class ExportArgs:
+    """Write the compressed model file of a trained run: kept plane coefficients quantised to 8 bits per tensor,
+    masks bit-packed, networks and small buffers in fp32, all lzma-coded (the format is documented in
+    darenerf_plugin/export/model_file.py). darenerf-eval reports its size and the PSNR of the reloaded model."""
+
+    run: Path
+    """The run folder (holds config.json and checkpoints/)."""
+    output: Path | None = None
+    """Where to write the file (default: <run>/model.drnf)."""
+    device: Literal["auto", "cpu", "cuda"] = "cpu"
+    """Where to load the model (the file is written from CPU tensors either way)."""
+    bits: int = 8
+    """Bits per quantised coefficient (1..16)."""
+    lowpass_bits: int | None = None
+    """Bits of the DTCWT lowpass coefficients (default: --bits)."""
+    values_codec: Literal["lzma", "zlib", "raw"] = "lzma"
+    """Entropy coder of the quantised codes; raw = one byte per kept coefficient (the paper's "8-bit*" size)."""
+
+
+def main(args: ExportArgs) -> Path:
+    from darenerf_plugin.engine.loading import load_run
+    from darenerf_plugin.errors import ConfigError
+    from darenerf_plugin.export.model_file import SUFFIX, ExportOptions, write_model_file
+
+    try:
+        options = ExportOptions(bits=args.bits, lowpass_bits=args.lowpass_bits, values_codec=args.values_codec)
+    except ValueError as exc:  # "bits must be in 1..16, got 17"
+        raise ConfigError(str(exc)) from None
+    run = run_dir_arg(args.run)
+    loaded = load_run(run, device=args.device)
+    out = args.output or run / f"model{SUFFIX}"
+    summary = write_model_file(loaded.pipeline.model, out, method=loaded.config.method_name, step=loaded.step,
+                               options=options)
+    mib = 1024 * 1024
+    kept = f", kept {summary.kept_fraction:.2%} of {summary.coefficients} coefficients" if summary.masked else ""
+    sections = ", ".join(f"{k} {v} (decoded {summary.decoded_bytes[k]})" for k, v in summary.section_bytes.items())
+    print(f"{loaded.config.method_name} (step {loaded.step}): {summary.file_bytes} bytes "
+          f"({summary.file_bytes / mib:.2f} MiB) vs {summary.dense_bytes} dense fp32 "
+          f"({summary.dense_bytes / max(summary.file_bytes, 1):.1f}x smaller){kept}")
+    print(f"  sections: {sections}")
+    print(f"  -> {out}")
+    return out
+
+
+def entrypoint() -> None:
+    with cli_errors(PROG):
+        main(tyro.cli(ExportArgs, prog=PROG))
+
+
+if __name__ == "__main__":
+    entrypoint()

@@ -1,0 +1,421 @@
+"""The compressed model file (``.drnf``): writing a trained model and loading it back, without pickle.
+
+What is stored (following MWN's ``compress.py``, method-spec 3.2; paper tables S3-S6 count "8-bit*" sizes):
+
+* the coefficients of the field's 2-D plane parameterisation (``PlaneField.planes``: DaRe lowpass and highpass
+  tensors, or the texels of dense HexPlane / TensoRF planes), quantised per tensor to ``bits`` (8) bits with
+  the tensor's float32 minimum and step (:func:`codec.quantize`). Coefficients that the DaReNeRF-S mask prunes
+  are not stored at all; only the kept ones are quantised (so the range is that of the kept values). The codes
+  are then lzma-coded (lossless; ``ExportOptions.values_codec="raw"`` stores one byte per kept coefficient, the
+  paper's "8-bit*" accounting).
+* the binary masks, one bit per coefficient (``np.packbits``), and every other boolean buffer (the occupancy
+  grid), bit-packed into one section that is entropy coded with ``lzma`` (xz, preset 9e) where MWN uses run-length
+  encoding + Huffman (:mod:`codec` gives the reasons and the measured sizes).
+* everything else in fp32 / its own dtype, unquantised (section ``raw``, lzma-coded losslessly): the colour MLP,
+  V^RF (``app_basis``), the density weights, the dense lines of static scenes (1-D, tiny, unmasked in
+  DaReNeRF), and the small buffers the model needs to render (``aabb``, ``reso``, ``time_reso``, counters).
+
+Mask logits are not stored: they are rebuilt as +1 (kept) / -1 (pruned), which the straight-through mask turns
+back into the same hard mask, and pruned coefficients are rebuilt as 0.
+
+File layout, version 1 (all integers little-endian)::
+
+    offset  size  field
+    0       8     magic  b"\\x89DRN\\r\\n\\x1a\\n"  (PNG-style: catches text-mode transfers and truncation at byte 0)
+    8       4     uint32 format version (1)
+    12      4     uint32 header length H
+    16      4     uint32 CRC-32 of the header bytes
+    20      H     header: UTF-8 JSON object (below)
+    20+H    ...   the sections, back to back in header order; nothing follows the last one
+
+    header = {"format": "darenerf-model", "version": 1, "producer": "darenerf <version>",
+              "method": str, "step": int, "planes": class name of the plane parameterisation,
+              "sections": [{"name", "codec": "raw"|"zlib"|"lzma", "length": stored bytes,
+                            "decoded_length": bytes after decoding, "crc32": of the stored bytes}, ...],
+              "tensors": [entry, ...]}                      # in the model's state_dict order
+
+    entry, kind "quantized" (section "values", then "bits" for its mask):
+        {"key", "kind", "shape", "bits", "minimum", "scale", "count": stored codes, "offset": byte offset,
+         "mask": null (all kept) | {"key": state-dict key of the logits, "offset": byte offset in "bits"}}
+    entry, kind "bool" (section "bits"):      {"key", "kind", "shape", "offset"}
+    entry, kind "raw"  (section "raw"):       {"key", "kind", "shape", "dtype": "float32"|..., "offset"}
+
+Codes are uint8 (uint16 for 9-16 bits) and follow the C order of the kept elements; each bit array starts on
+a byte boundary and is ``ceil(numel / 8)`` bytes. ``minimum`` and ``scale`` are float32 values written as JSON
+numbers (a float32 converts to a double and back exactly). The reader checks the magic, version, lengths,
+CRCs, that every entry lies inside its section, that the entries cover each section exactly, and that each
+mask keeps exactly ``count`` coefficients; any failure is a :class:`ConfigError` naming the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import struct
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from darenerf_plugin import __version__
+from darenerf_plugin.engine.checkpoint import load_model_state
+from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.export import codec
+from darenerf_plugin.planes.base import PlaneParam
+from darenerf_plugin.planes.dare import DarePlanes
+from darenerf_plugin.utils.io import atomic_write
+
+MAGIC = b"\x89DRN\r\n\x1a\n"
+VERSION = 1
+FORMAT = "darenerf-model"
+PREAMBLE = struct.Struct("<8sIII")  # magic, version, header length, header CRC-32
+SUFFIX = ".drnf"
+
+# Section codecs. lzma takes 21-35 % off the 8-bit codes (their histogram is far from flat), ~97 % off the packed
+# masks (codec.py has the numbers) and ~9 % off the fp32 networks (160,844 -> 146,600 bytes on twister), losslessly.
+SECTION_CODECS: dict[str, codec.Codec] = {"values": "lzma", "bits": "lzma", "raw": "lzma"}
+
+_DTYPES = {"float32": np.float32, "float64": np.float64, "float16": np.float16, "int64": np.int64,
+           "int32": np.int32, "int16": np.int16, "int8": np.int8, "uint8": np.uint8}
+_KINDS = ("quantized", "bool", "raw")
+_MASK_LOGIT = 1.0  # |logit| of rebuilt masks; only the sign matters to the hard mask
+
+
+@dataclasses.dataclass(frozen=True)
+class CoefficientSpec:
+    """One quantised tensor of the plane parameterisation: its state-dict key, the key of its mask logits
+    (None = unmasked, all kept) and whether it is a DTCWT lowpass (which may get its own bit depth)."""
+
+    key: str
+    mask_key: str | None
+    lowpass: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportOptions:
+    """How the coefficients are stored.
+
+    Attributes:
+        bits: bits per quantised coefficient (8: the paper's / MWN's "8-bit").
+        lowpass_bits: bits of the DTCWT lowpass tensors (None: ``bits``). Per-tensor 8-bit quantisation of the
+            lowpass was measured harmless (darenerf-s on D-NeRF twister, 300 steps: test PSNR fp32 24.3672,
+            8-bit 24.3663, lowpass 16-bit 24.3671; pruned run 22.9604 / 22.9610 / 22.9604), so the default
+            spends no more bits on it; raise it if a longer-trained model's lowpass range grows.
+        values_codec: codec of the quantised codes. ``lzma`` gives the smallest file; ``raw`` stores one byte
+            per kept coefficient, the "8-bit*" accounting of the paper's tables S3-S6.
+    """
+
+    bits: int = 8
+    lowpass_bits: int | None = None
+    values_codec: codec.Codec = "lzma"
+
+    def __post_init__(self) -> None:
+        for name in ("bits", "lowpass_bits"):
+            value = getattr(self, name)
+            if value is not None and not 1 <= value <= 16:
+                raise ValueError(f"{name} must be in 1..16, got {value}")
+        if self.values_codec not in codec.CODECS:
+            raise ValueError(f"values_codec must be one of {', '.join(codec.CODECS)}, got {self.values_codec!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportSummary:
+    """What a written model file holds.
+
+    Attributes:
+        path: the file.
+        file_bytes: its size.
+        dense_bytes: fp32 bytes of all model parameters (``results.model_bytes_dense``).
+        coefficients: coefficients of the plane parameterisation (lowpass + highpass, or texels).
+        kept: coefficients stored (all of them unless masked).
+        masked: whether the planes carry DaReNeRF-S masks.
+        section_bytes: stored bytes per section.
+        decoded_bytes: bytes per section before entropy coding (``values``: the codes, 1 byte per kept
+            coefficient at 8 bits).
+    """
+
+    path: Path
+    file_bytes: int
+    dense_bytes: int
+    coefficients: int
+    kept: int
+    masked: bool
+    section_bytes: dict[str, int]
+    decoded_bytes: dict[str, int]
+
+    @property
+    def kept_fraction(self) -> float:
+        """Kept / all coefficients (an unmasked lowpass counts as fully kept)."""
+        return self.kept / max(self.coefficients, 1)
+
+
+@dataclasses.dataclass
+class ModelFile:
+    """A decoded model file: its header and the full state dict it rebuilds (CPU tensors)."""
+
+    path: Path
+    header: dict[str, Any]
+    state: dict[str, torch.Tensor]
+
+
+# ----------------------------------------------------------------------------------------------- which tensors
+def find_plane_param(model: nn.Module) -> tuple[str, PlaneParam] | None:
+    """The field's 2-D plane parameterisation and its state-dict prefix (``field.planes``), or None.
+
+    It is the ``planes`` attribute of a module (``PlaneField.planes``); other PlaneParam modules, such as the
+    dense ``PlaneField.lines``, are not quantised.
+    """
+    for name, module in model.named_modules():
+        planes = module._modules.get("planes")
+        if isinstance(planes, PlaneParam):
+            return (f"{name}.planes" if name else "planes"), planes
+    return None
+
+
+def coefficient_specs(model: nn.Module) -> list[CoefficientSpec]:
+    """The quantised tensors of ``model``: the DaRe lowpass / highpass coefficients with their masks, or, for any
+    other plane parameterisation (dense texels), all of its floating-point parameters, unmasked."""
+    found = find_plane_param(model)
+    if found is None:
+        return []
+    prefix, planes = found
+    specs = []
+    if isinstance(planes, DarePlanes):
+        for key in planes.state_dict():
+            group, _, rest = key.partition(".")
+            if group not in ("lowpass", "highpass"):
+                continue
+            has_mask = getattr(planes, f"{group}_mask") is not None
+            specs.append(CoefficientSpec(f"{prefix}.{key}", f"{prefix}.{group}_mask.{rest}" if has_mask else None,
+                                         lowpass=group == "lowpass"))
+    else:
+        for key, p in planes.named_parameters():
+            if p.is_floating_point():
+                specs.append(CoefficientSpec(f"{prefix}.{key}", None, lowpass=False))
+    return specs
+
+
+# ----------------------------------------------------------------------------------------------- writing
+def encode_model(model: nn.Module, method: str = "", step: int = 0,
+                 options: ExportOptions = ExportOptions()) -> tuple[bytes, dict[str, Any]]:
+    """Encode ``model`` into the bytes of a model file.
+
+    Args:
+        model: the model (its ``state_dict`` is what is stored).
+        method: method name recorded in the header (checked on load).
+        step: training step recorded in the header.
+        options: bit depths and the codec of the codes.
+
+    Returns:
+        The file's bytes and its header.
+    """
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    specs = {s.key: s for s in coefficient_specs(model)}
+    mask_keys = {s.mask_key for s in specs.values() if s.mask_key is not None}
+    codecs = {**SECTION_CODECS, "values": options.values_codec}
+    streams: dict[str, bytearray] = {name: bytearray() for name in codecs}
+    tensors: list[dict[str, Any]] = []
+    for key, t in state.items():
+        if key in mask_keys:
+            continue  # stored as the bit mask of its coefficient tensor
+        entry: dict[str, Any] = {"key": key, "shape": list(t.shape)}
+        if key in specs:
+            spec = specs[key]
+            values = t.numpy().astype(np.float32, copy=False).ravel()
+            keep = None if spec.mask_key is None else (state[spec.mask_key].numpy().ravel() >= 0)
+            kept = values if keep is None else values[keep]
+            bits = options.lowpass_bits if (spec.lowpass and options.lowpass_bits) else options.bits
+            q = codec.quantize(kept, bits)
+            entry.update(kind="quantized", bits=q.bits, minimum=q.minimum, scale=q.scale, count=int(kept.size),
+                         offset=len(streams["values"]))
+            streams["values"] += q.codes.tobytes()  # uint8, or little-endian uint16 (codec.code_dtype)
+            entry["mask"] = None
+            if keep is not None:
+                entry["mask"] = {"key": spec.mask_key, "offset": len(streams["bits"])}
+                streams["bits"] += codec.pack_bits(keep)
+        elif t.dtype == torch.bool:
+            entry.update(kind="bool", offset=len(streams["bits"]))
+            streams["bits"] += codec.pack_bits(t.numpy())
+        else:
+            arr = t.contiguous().numpy()
+            name = arr.dtype.name
+            if name not in _DTYPES:
+                raise ValueError(f"{key}: dtype {t.dtype} cannot be stored")
+            entry.update(kind="raw", dtype=name, offset=len(streams["raw"]))
+            streams["raw"] += arr.astype(arr.dtype.newbyteorder("<"), copy=False).tobytes()
+        tensors.append(entry)
+    sections, payload = [], []
+    for name, data in streams.items():
+        stored = codec.compress(bytes(data), codecs[name])
+        sections.append({"name": name, "codec": codecs[name], "length": len(stored),
+                         "decoded_length": len(data), "crc32": zlib.crc32(stored)})
+        payload.append(stored)
+    found = find_plane_param(model)
+    header = {"format": FORMAT, "version": VERSION, "producer": f"darenerf {__version__}", "method": method,
+              "step": int(step), "planes": type(found[1]).__name__ if found else None,
+              "sections": sections, "tensors": tensors}
+    head = json.dumps(header, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    return PREAMBLE.pack(MAGIC, VERSION, len(head), zlib.crc32(head)) + head + b"".join(payload), header
+
+
+def write_model_file(model: nn.Module, path: Path, method: str = "", step: int = 0,
+                     options: ExportOptions = ExportOptions()) -> ExportSummary:
+    """Encode ``model`` (see :func:`encode_model`) and write it atomically to ``path``."""
+    data, header = encode_model(model, method=method, step=step, options=options)
+    path = Path(path)
+    atomic_write(path, lambda fh: fh.write(data))
+    coeffs = [e for e in header["tensors"] if e["kind"] == "quantized"]
+    return ExportSummary(
+        path=path, file_bytes=len(data),
+        dense_bytes=sum(p.numel() * p.element_size() for p in model.parameters()),
+        coefficients=sum(math.prod(e["shape"]) for e in coeffs), kept=sum(e["count"] for e in coeffs),
+        masked=any(e["mask"] is not None for e in coeffs),
+        section_bytes={s["name"]: s["length"] for s in header["sections"]},
+        decoded_bytes={s["name"]: s["decoded_length"] for s in header["sections"]})
+
+
+# ----------------------------------------------------------------------------------------------- reading
+def decode_model(data: bytes, source: str = "<bytes>") -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """Decode the bytes of a model file into its header and state dict.
+
+    Raises:
+        ConfigError: naming ``source``, for a file that is not a model file, of another version, truncated,
+            corrupt or inconsistent.
+    """
+    try:
+        return _decode(memoryview(data))
+    except (codec.CodecError, ValueError, KeyError, TypeError, IndexError, struct.error) as exc:
+        raise ConfigError(f"{source}: corrupt or unreadable darenerf model file ({type(exc).__name__}: {exc})"
+                          ) from None
+
+
+def _decode(data: memoryview) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    if len(data) < PREAMBLE.size or bytes(data[:len(MAGIC)]) != MAGIC:
+        raise codec.CodecError("not a darenerf model file (bad magic number)")
+    _, version, hlen, hcrc = PREAMBLE.unpack(data[:PREAMBLE.size])
+    if version != VERSION:
+        raise codec.CodecError(f"format version {version} is not supported (this darenerf reads version {VERSION})")
+    body = PREAMBLE.size + hlen
+    if len(data) < body:
+        raise codec.CodecError(f"truncated: the header needs {body} bytes, the file has {len(data)}")
+    head = bytes(data[PREAMBLE.size:body])
+    if zlib.crc32(head) != hcrc:
+        raise codec.CodecError("header CRC mismatch")
+    header = json.loads(head.decode("utf-8"))
+    if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("version") != VERSION:
+        raise codec.CodecError("header is not a darenerf-model version 1 header")
+    expected = body + sum(int(s["length"]) for s in header["sections"])
+    if len(data) != expected:
+        what = "truncated" if len(data) < expected else "trailing bytes"
+        raise codec.CodecError(f"{what}: expected {expected} bytes, the file has {len(data)}")
+    sections: dict[str, bytes] = {}
+    pos = body
+    for s in header["sections"]:
+        stored = data[pos: pos + int(s["length"])]
+        pos += int(s["length"])
+        if zlib.crc32(stored) != s["crc32"]:
+            raise codec.CodecError(f"section {s['name']!r} CRC mismatch")
+        sections[s["name"]] = codec.decompress(stored, s["codec"], int(s["decoded_length"]))
+    used = {name: 0 for name in sections}
+    state: dict[str, torch.Tensor] = {}
+    for e in header["tensors"]:
+        if e["kind"] not in _KINDS:
+            raise codec.CodecError(f"{e['key']}: unknown entry kind {e['kind']!r}")
+        shape = [int(n) for n in e["shape"]]
+        if any(n < 0 for n in shape):
+            raise codec.CodecError(f"{e['key']}: negative shape {shape}")
+        numel = math.prod(shape)
+        if e["kind"] == "raw":
+            dtype = np.dtype(_DTYPES[e["dtype"]]).newbyteorder("<")
+            raw = _slice(sections, used, "raw", e, numel * dtype.itemsize)
+            state[e["key"]] = torch.from_numpy(np.frombuffer(raw, dtype=dtype).astype(dtype.newbyteorder("="))
+                                               .reshape(shape))  # astype copies: writable, native order
+        elif e["kind"] == "bool":
+            bits = codec.unpack_bits(_slice(sections, used, "bits", e, (numel + 7) // 8), numel)
+            state[e["key"]] = torch.from_numpy(bits.reshape(shape))
+        else:
+            state.update(_decode_quantized(e, shape, numel, sections, used))
+    for name, n in used.items():
+        if n != len(sections[name]):
+            raise codec.CodecError(f"section {name!r} holds {len(sections[name])} bytes, the entries use {n}")
+    return header, state
+
+
+def _slice(sections: dict[str, bytes], used: dict[str, int], name: str, where: dict[str, Any], n: int) -> bytes:
+    """``n`` bytes of section ``name`` at ``where["offset"]``, checked to lie inside the section."""
+    off = int(where["offset"])
+    if off < 0 or off + n > len(sections[name]):
+        raise codec.CodecError(f"{where.get('key', '?')}: bytes {off}..{off + n} lie outside section {name!r} "
+                               f"({len(sections[name])} bytes)")
+    used[name] += n
+    return sections[name][off: off + n]
+
+
+def _decode_quantized(e: dict[str, Any], shape: list[int], numel: int, sections: dict[str, bytes],
+                      used: dict[str, int]) -> dict[str, torch.Tensor]:
+    dtype = codec.code_dtype(int(e["bits"]))
+    count = int(e["count"])
+    if not 0 <= count <= numel:
+        raise codec.CodecError(f"{e['key']}: {count} stored codes for {numel} coefficients")
+    codes = np.frombuffer(_slice(sections, used, "values", e, count * dtype.itemsize), dtype=dtype)
+    if codes.size and int(codes.max()) >= 1 << int(e["bits"]):
+        raise codec.CodecError(f"{e['key']}: a code exceeds {e['bits']} bits")
+    values = codec.dequantize(codes, float(e["minimum"]), float(e["scale"]))
+    out: dict[str, torch.Tensor] = {}
+    if e["mask"] is None:
+        if count != numel:
+            raise codec.CodecError(f"{e['key']}: unmasked tensor stores {count} of {numel} coefficients")
+        full = values
+    else:
+        keep = codec.unpack_bits(_slice(sections, used, "bits", e["mask"], (numel + 7) // 8), numel)
+        if int(keep.sum()) != count:
+            raise codec.CodecError(f"{e['key']}: the mask keeps {int(keep.sum())} coefficients, {count} are stored")
+        full = np.zeros(numel, np.float32)
+        full[keep] = values
+        out[e["mask"]["key"]] = torch.from_numpy(np.where(keep, _MASK_LOGIT, -_MASK_LOGIT).astype(np.float32)
+                                                 .reshape(shape))
+    out[e["key"]] = torch.from_numpy(full.reshape(shape))
+    return out
+
+
+def read_model_file(path: Path) -> ModelFile:
+    """Read and decode a model file (no pickle: JSON, ``np.frombuffer`` and the codecs of :mod:`codec`).
+
+    Raises:
+        ConfigError: naming the file, if it is missing, unreadable, truncated or corrupt.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read model file ({exc.strerror or exc})") from None
+    header, state = decode_model(data, source=str(path))
+    return ModelFile(path, header, state)
+
+
+def load_model_file(model: nn.Module, path: Path, method: str | None = None) -> ModelFile:
+    """Overwrite ``model``'s parameters and buffers with those of the model file at ``path``.
+
+    Parameters whose shapes differ (grown planes, cropped grids) are resized first, as for checkpoints
+    (:func:`load_model_state`); every key of the model must be in the file and vice versa.
+
+    Args:
+        model: a model built from the run's config (e.g. ``load_run(run).pipeline.model``).
+        path: the model file.
+        method: if given, the method name the file must record.
+
+    Raises:
+        ConfigError: naming the file, if it cannot be decoded or does not match the model.
+    """
+    mf = read_model_file(path)
+    if method is not None and mf.header.get("method") not in ("", method):
+        raise ConfigError(f"{path}: holds a {mf.header.get('method')!r} model, the run is {method!r}")
+    try:
+        load_model_state(model, mf.state)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    return mf

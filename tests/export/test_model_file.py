@@ -1,0 +1,257 @@
+"""The compressed model file on real models: a trained DaReNeRF-S run (masks that prune), DaRe planes without
+masks and dense planes round-trip within the quantisation bound, render like the fp32 model, are smaller than
+it; the CLI reports the sizes; corrupt files fail clearly and loading never unpickles."""
+
+import dataclasses
+import json
+import math
+import pickle
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from darenerf_plugin.cli.train import build_config
+from darenerf_plugin.engine import checkpoint as ckpt
+from darenerf_plugin.engine.loading import load_run
+from darenerf_plugin.engine.pipeline import Pipeline
+from darenerf_plugin.engine.trainer import Trainer
+from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.export import ExportOptions, load_model_file, read_model_file, write_model_file
+from darenerf_plugin.export.evaluation import compressed_results
+from darenerf_plugin.export.model_file import MAGIC, PREAMBLE, decode_model, encode_model
+
+# few components and a 16^3 grid keep training and decoding cheap on 2 CPU cores; planes of unit scale (instead
+# of 0.1) and density shift 0 (instead of -10) make the barely trained field opaque and its colours vary, so its
+# renders depend on the coefficients
+SMALL = ["--model.field.density-components", "2", "2", "2", "--model.field.app-components", "4", "4", "4",
+         "--model.field.init-scale", "1.0", "--model.field.density-shift", "0"]
+
+
+def micro_config(method, scene, out=None):
+    cfg = build_config(method, ["--data", str(scene), *SMALL])
+    cfg.output_dir = out
+    cfg.max_steps = 3
+    cfg.datamanager.batch_size = 64
+    cfg.eval_images = 0
+    cfg.log_every = 1
+    cfg.model.grid = dataclasses.replace(cfg.model.grid, init_voxels=16**3, final_voxels=16**3, upsample_steps=(),
+                                         time_init=4, time_final=4)
+    # one occupancy update, so the boolean occupancy grid is a real 16^3 grid in the file
+    cfg.model.occupancy = dataclasses.replace(cfg.model.occupancy, update_steps=(2,), num_times=2, shrink_box=False)
+    return cfg
+
+
+def build_model(method, scene, seed=0):
+    torch.manual_seed(seed)
+    return Pipeline(micro_config(method, scene), torch.device("cpu"), training=False).model
+
+
+@pytest.fixture
+def masked_run(dynamic_scene, tmp_path) -> Path:
+    """A darenerf-s run trained 3 steps whose masks then prune every coefficient below its tensor's median
+    magnitude (3 steps of lambda_m = 1e-11 would not prune anything)."""
+    run = Trainer(micro_config("darenerf-s", dynamic_scene, tmp_path / "run"), quiet=True).train()
+    path = ckpt.latest_checkpoint(run)
+    data = torch.load(path, weights_only=True)
+    state = data["model"]
+    for key in [k for k in state if "_mask." in k]:
+        coef = state[key.replace("_mask.", ".")]
+        state[key] = torch.where(coef.abs() < coef.abs().median(), torch.tensor(-1.0), state[key])
+    torch.save(data, path)
+    return run
+
+
+def masked_values(model) -> dict[str, torch.Tensor]:
+    """The model's coefficients as the straight-through mask applies them (0 where pruned)."""
+    state = model.state_dict()
+    return {k: v * (state[k.replace(".lowpass.", ".lowpass_mask.").replace(".highpass.", ".highpass_mask.")] >= 0)
+            for k, v in state.items() if ".lowpass." in k or ".highpass." in k}
+
+
+def assert_round_trip(model, header, state):
+    """Every tensor of ``model`` is rebuilt: quantised ones within scale / 2 (+ half an ulp), the rest exactly."""
+    ref = model.state_dict()
+    assert set(state) == set(ref)
+    masked = masked_values(model) if any(".lowpass_mask." in k for k in ref) else {}
+    quantized = 0
+    for e in header["tensors"]:
+        got, want = state[e["key"]], ref[e["key"]].cpu()
+        assert got.shape == want.shape and got.dtype == want.dtype, e["key"]
+        if e["kind"] != "quantized":
+            assert torch.equal(got, want), e["key"]
+            continue
+        quantized += 1
+        want = masked.get(e["key"], want).double()
+        bound = e["scale"] / 2 + np.spacing(want.abs().numpy().astype(np.float32)) / 2
+        assert ((got.double() - want).abs().numpy() <= bound + 1e-12).all(), e["key"]
+        if e["mask"] is not None:
+            assert torch.equal(state[e["mask"]["key"]] >= 0, ref[e["mask"]["key"]].cpu() >= 0)
+            assert not got[state[e["mask"]["key"]] < 0].any()  # pruned coefficients are exactly 0
+    assert quantized > 0
+
+
+def render_image(loaded, i=0):
+    batch, _ = loaded.pipeline.datamanager.eval_image(i)
+    return loaded.pipeline.model.render(batch)["rgb"]
+
+
+# ----------------------------------------------------------------------------------------------- DaReNeRF-S run
+def test_masked_run_round_trips_and_renders_like_the_fp32_model(masked_run, tmp_path):
+    loaded = load_run(masked_run, device="cpu")
+    model = loaded.pipeline.model
+    logits = model.field.planes.mask_logits()
+    kept = sum(int((m >= 0).sum()) for m in logits) / sum(m.numel() for m in logits)
+    assert 0.45 < kept < 0.55  # the median split
+
+    summary = write_model_file(model, tmp_path / "m.drnf", method="darenerf-s", step=loaded.step)
+    assert summary.file_bytes == (tmp_path / "m.drnf").stat().st_size
+    assert summary.masked and summary.kept_fraction == pytest.approx(kept, abs=1e-12)
+    assert summary.coefficients == model.field.planes.num_coefficients()
+    # at most 1 byte per kept coefficient; the bits are the masks (a median split of near-random coefficients is
+    # incompressible: 1 bit each) and the 16^3 occupancy grid, plus the xz container's few dozen bytes
+    assert summary.kept == round(kept * summary.coefficients)
+    assert summary.section_bytes["values"] <= summary.kept
+    assert summary.section_bytes["bits"] <= (summary.coefficients + 16**3) / 8 + 100
+    # this micro model is mostly its fp32 colour MLP ("raw"); the planes shrink from 4 bytes per coefficient
+    # to about half a byte (half kept at 8 bits, plus the header)
+    assert summary.file_bytes < summary.dense_bytes
+    assert summary.file_bytes - summary.section_bytes["raw"] < 0.25 * 4 * summary.coefficients
+
+    mf = read_model_file(tmp_path / "m.drnf")
+    assert mf.header["method"] == "darenerf-s" and mf.header["step"] == 3 and mf.header["planes"] == "DarePlanes"
+    assert mf.state["occupancy.grid"].shape == (16, 16, 16) and mf.state["occupancy.grid"].dtype == torch.bool
+    assert_round_trip(model, mf.header, mf.state)
+
+    # darenerf-eval's helper measures the reloaded model, then puts the fp32 parameters back
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    res = compressed_results(loaded, tmp_path / "eval.drnf")
+    assert res["model_bytes_compressed"] == (tmp_path / "eval.drnf").stat().st_size
+    assert res["mask_kept_fraction"] == summary.kept_fraction and math.isfinite(res["psnr_compressed"])
+    assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())
+
+    # render: the fp32 model vs the model reloaded from 8-bit and from 16-bit files. The only difference is the
+    # coefficient quantisation, so the render error shrinks with the step (~2^-8 -> ~2^-16).
+    rgb32 = render_image(loaded)
+    write_model_file(model, tmp_path / "m16.drnf", options=ExportOptions(bits=16))
+    load_model_file(model, tmp_path / "m.drnf", method="darenerf-s")
+    err8 = (render_image(loaded) - rgb32).abs().max().item()
+    load_model_file(model, tmp_path / "m16.drnf")
+    err16 = (render_image(loaded) - rgb32).abs().max().item()
+    assert err8 < 2e-3 and err16 < 1e-5 and err16 < err8 / 20
+
+
+def test_export_and_eval_clis_report_size_kept_fraction_and_compressed_psnr(masked_run, capsys):
+    from darenerf_plugin.cli import evaluate as eval_cli
+    from darenerf_plugin.cli import export as export_cli
+
+    out = export_cli.main(export_cli.ExportArgs(run=masked_run))
+    assert out == masked_run / "model.drnf" and out.stat().st_size > 0
+    assert "kept 5" in capsys.readouterr().out  # "kept 5x.xx% of N coefficients"
+
+    eval_cli.main(eval_cli.EvalArgs(run=masked_run))  # --compressed auto: on for DaRe planes
+    r = json.loads((masked_run / "eval.json").read_text())["results"]
+    assert r["model_bytes_compressed"] == (masked_run / "model.drnf").stat().st_size
+    assert r["model_bytes_compressed"] < r["model_bytes_dense"]
+    assert 0.45 < r["mask_kept_fraction"] < 0.55
+    assert math.isfinite(r["psnr_compressed"]) and abs(r["psnr_compressed"] - r["psnr"]) < 0.05
+
+
+# ----------------------------------------------------------------------------------------------- other planes
+@pytest.mark.parametrize("method,kind,planes", [("darenerf", "static", "DarePlanes"),
+                                                ("hexplane", "dynamic", "DensePlanes"),
+                                                ("tensorf", "static", "DensePlanes")])
+def test_unmasked_and_dense_planes_round_trip(method, kind, planes, static_scene, dynamic_scene, tmp_path):
+    model = build_model(method, static_scene if kind == "static" else dynamic_scene)
+    summary = write_model_file(model, tmp_path / "m.drnf", method=method)
+    assert not summary.masked and summary.kept == summary.coefficients > 0 and summary.kept_fraction == 1.0
+    # 8 of 32 bits per coefficient (the fp32 networks, "raw", and the JSON header dominate these micro models)
+    assert summary.file_bytes < summary.dense_bytes
+    assert summary.section_bytes["values"] <= summary.coefficients
+    mf = read_model_file(tmp_path / "m.drnf")
+    assert mf.header["planes"] == planes
+    assert all(e["mask"] is None for e in mf.header["tensors"] if e["kind"] == "quantized")
+    assert_round_trip(model, mf.header, mf.state)
+    if kind == "static":  # TensoRF lines stay fp32
+        assert {e["kind"] for e in mf.header["tensors"] if ".lines." in e["key"]} == {"raw"}
+
+    # loads into a model built with another seed (other parameters, same shapes) and makes it equal
+    other = build_model(method, static_scene if kind == "static" else dynamic_scene, seed=1)
+    load_model_file(other, tmp_path / "m.drnf", method=method)
+    for k, v in other.state_dict().items():
+        assert torch.equal(v, mf.state[k]), k
+
+
+def test_loading_into_another_model_or_method_is_a_config_error(dynamic_scene, tmp_path):
+    write_model_file(build_model("hexplane", dynamic_scene), tmp_path / "hex.drnf", method="hexplane")
+    dare = build_model("darenerf", dynamic_scene)
+    with pytest.raises(ConfigError, match=r"hex\.drnf.*does not match"):
+        load_model_file(dare, tmp_path / "hex.drnf")
+    with pytest.raises(ConfigError, match=r"hex\.drnf.*'hexplane' model, the run is 'darenerf'"):
+        load_model_file(dare, tmp_path / "hex.drnf", method="darenerf")
+
+
+# ----------------------------------------------------------------------------------------------- robustness
+@pytest.fixture
+def masked_file(dynamic_scene, tmp_path) -> tuple[Path, bytes]:
+    model = build_model("darenerf-s", dynamic_scene)
+    with torch.no_grad():
+        for m in model.field.planes.mask_logits():
+            m.copy_(torch.randn_like(m))
+    data, _ = encode_model(model, method="darenerf-s")
+    path = tmp_path / "model.drnf"
+    path.write_bytes(data)
+    return path, data
+
+
+def _rewrite_header(data: bytes, edit) -> bytes:
+    """Re-encode the file with an edited (but well-formed, CRC-correct) header."""
+    _, version, hlen, _ = PREAMBLE.unpack(data[:PREAMBLE.size])
+    header = json.loads(data[PREAMBLE.size:PREAMBLE.size + hlen])
+    edit(header)
+    head = json.dumps(header).encode()
+    return PREAMBLE.pack(MAGIC, version, len(head), zlib.crc32(head)) + head + data[PREAMBLE.size + hlen:]
+
+
+def test_truncated_and_corrupt_files_are_config_errors_naming_the_file(masked_file, tmp_path):
+    path, data = masked_file
+    hlen = PREAMBLE.unpack(data[:PREAMBLE.size])[2]
+    bad = tmp_path / "bad.drnf"
+    cases = {
+        "empty": (b"", "bad magic"),
+        "magic only": (data[:8], "bad magic"),
+        "in the header": (data[:PREAMBLE.size + hlen // 2], "truncated"),
+        "in the sections": (data[:-100], "truncated: expected"),
+        "trailing": (data + b"\0", "trailing bytes"),
+        "magic": (b"PK\x03\x04" + data[4:], "bad magic"),
+        "version": (data[:8] + (2).to_bytes(4, "little") + data[12:], "version 2 is not supported"),
+        "header byte": (data[:PREAMBLE.size + 5] + b"#" + data[PREAMBLE.size + 6:], "header CRC"),
+        "section byte": (data[:-50] + bytes([data[-50] ^ 1]) + data[-49:], "CRC mismatch"),
+        "offset": (_rewrite_header(data, lambda h: h["tensors"][-1].update(offset=10**9)), "outside section"),
+        "count": (_rewrite_header(data, lambda h: next(e for e in h["tensors"] if e.get("mask")).update(count=1)),
+                  "the mask keeps"),
+    }
+    for name, (content, needle) in cases.items():
+        bad.write_bytes(content)
+        with pytest.raises(ConfigError) as info:
+            read_model_file(bad)
+        assert str(bad) in str(info.value) and needle in str(info.value), (name, str(info.value))
+    with pytest.raises(ConfigError, match="nothere.drnf: cannot read"):
+        read_model_file(tmp_path / "nothere.drnf")
+
+
+def test_reading_and_loading_never_unpickle(masked_file, dynamic_scene, monkeypatch):
+    path, data = masked_file
+    model = build_model("darenerf-s", dynamic_scene, seed=1)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the model file loader must not unpickle")
+
+    for name in ("load", "loads", "Unpickler"):
+        monkeypatch.setattr(pickle, name, refuse)
+    monkeypatch.setattr(torch, "load", refuse)
+    header, state = decode_model(data, source=str(path))
+    load_model_file(model, path)
+    assert torch.equal(model.field.planes.lowpass[0].detach(), state["field.planes.lowpass.0"])
