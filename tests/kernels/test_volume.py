@@ -36,7 +36,7 @@ def test_weights_sum_to_at_most_one_and_stay_finite_for_huge_density():
     deltas = torch.full((1, 5), 0.01)
     w, _ = render_weights(sigma, deltas)
     assert torch.isfinite(w).all()
-    assert float(w.sum()) <= 1.0 + 1e-6
+    assert float(w.detach().sum()) <= 1.0 + 1e-6
     torch.testing.assert_close(w[0, 1], torch.tensor(1.0))  # the first opaque sample takes everything
     w.sum().backward()
     assert torch.isfinite(sigma.grad).all()
