@@ -36,7 +36,7 @@ from torch import Tensor, nn
 from darenerf_plugin.configs.base import builds
 from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext
 from darenerf_plugin.fields.mlp import ColorMLP, ColorMLPConfig
-from darenerf_plugin.kernels.plane_sampling import sample_planes_at
+from darenerf_plugin.kernels.plane_sampling import sample_plane_pairs
 from darenerf_plugin.kernels.regularizers import total_variation
 from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig
 from darenerf_plugin.planes.dense import DensePlaneConfig, DensePlanes
@@ -158,9 +158,8 @@ class PlaneField(Field):
         # columns 0-2: x, y, z; column 3: time (dynamic) or 0 (a TensoRF line is a width-1 plane)
         tcol = t if (self.dynamic and t is not None) else x.new_zeros(x.shape[0], 1)
         points = torch.cat([x, tcol], dim=-1)
-        axes = list(PLANE_AXES) + [(3, v) for v in PARTNER_AXES]
-        feats = _sample_grouped(state.planes[group] + state.partners[group], points, axes)
-        return [feats[k] * feats[3 + k] for k in range(3)]
+        partner_axes = [(3, v) for v in PARTNER_AXES]
+        return _sample_pairs(state.planes[group], state.partners[group], points, list(PLANE_AXES), partner_axes)
 
     def density(self, state: PlaneFieldState, x: Tensor, t: Tensor | None) -> Tensor:
         fused = self._fused(state, "density", x, t)
@@ -240,15 +239,17 @@ def _resample(plane: Tensor, xs: Tensor, ys: Tensor) -> Tensor:
     return F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=True)
 
 
-def _sample_grouped(planes: list[Tensor], points: Tensor, axes: list[tuple[int, int]]) -> list[Tensor]:
-    """Sample each plane at its two columns of ``points``, batching planes with equal channel counts."""
+def _sample_pairs(planes: list[Tensor], partners: list[Tensor], points: Tensor, axes_p: list[tuple[int, int]],
+                  axes_q: list[tuple[int, int]]) -> list[Tensor]:
+    """f_k = P_k * Q_k for each pair, batching pairs with equal channel counts into one fused call."""
     out: list[Tensor | None] = [None] * len(planes)
     by_c: dict[int, list[int]] = {}
     for i, p in enumerate(planes):
         by_c.setdefault(p.shape[1], []).append(i)
     for idx in by_c.values():
         # unbind, not res[j]: indexing K times would make autograd zero-fill and add K full-size gradients
-        res = sample_planes_at([planes[i] for i in idx], points, [axes[i] for i in idx]).unbind(0)
+        res = sample_plane_pairs([planes[i] for i in idx], [partners[i] for i in idx], points,
+                                 [axes_p[i] for i in idx], [axes_q[i] for i in idx]).unbind(0)
         for j, i in enumerate(idx):
             out[i] = res[j]
     return out  # type: ignore[return-value]

@@ -115,3 +115,63 @@ torch::Tensor plane_sample_backward(torch::Tensor grad, torch::Tensor idx, torch
   });
   return out;
 }
+
+// Fused pairs: out[k, p] = A_k(points[p, axes_a[k]]) * B_k(points[p, axes_b[k]]) -- HexPlane's "multiply" fusion of
+// a spatial plane with its partner (spatio-temporal plane or TensoRF line), both stored in ``table``. Saves the
+// corner indices / weights and both factors; the backward scatters g * B into A's rows and g * A into B's.
+std::vector<torch::Tensor> plane_pair_sample(torch::Tensor table, torch::Tensor points, torch::Tensor axes_a,
+                                             torch::Tensor dims_a, torch::Tensor axes_b, torch::Tensor dims_b) {
+  auto a = plane_sample(table, points, axes_a, dims_a);
+  auto b = plane_sample(table, points, axes_b, dims_b);
+  auto out = a[0] * b[0];
+  return {out, a[1], a[2], a[0], b[1], b[2], b[0]};
+}
+
+torch::Tensor plane_pair_sample_backward(torch::Tensor grad, torch::Tensor idx_a, torch::Tensor w_a,
+                                         torch::Tensor val_a, torch::Tensor idx_b, torch::Tensor w_b,
+                                         torch::Tensor val_b, int64_t num_rows) {
+  TORCH_CHECK(grad.dim() == 3 && grad.is_contiguous(), "grad must be a contiguous (K, P, C) tensor");
+  const int64_t C = grad.size(2), Q = grad.size(0) * grad.size(1);
+  TORCH_CHECK(idx_a.size(0) == Q && idx_b.size(0) == Q, "indices and grad disagree on the number of samples");
+  auto out = torch::zeros({num_rows, C}, grad.options());
+  AT_DISPATCH_FLOATING_TYPES(grad.scalar_type(), "plane_pair_sample_backward", [&] {
+    const scalar_t* g = grad.data_ptr<scalar_t>();
+    const scalar_t* va = val_a.data_ptr<scalar_t>();
+    const scalar_t* vb = val_b.data_ptr<scalar_t>();
+    const int32_t* ia = idx_a.data_ptr<int32_t>();
+    const int32_t* ib = idx_b.data_ptr<int32_t>();
+    const scalar_t* wa = w_a.data_ptr<scalar_t>();
+    const scalar_t* wb = w_b.data_ptr<scalar_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), 8));
+    const int64_t rows_per = (num_rows + threads - 1) / threads;
+    at::parallel_for(0, threads, 1, [&](int64_t tb, int64_t te) {
+      std::vector<scalar_t> tmp(C);
+      for (int64_t t = tb; t < te; ++t) {
+        const int64_t r0 = t * rows_per, r1 = std::min(num_rows, r0 + rows_per);
+        for (int side = 0; side < 2; ++side) {
+          const int32_t* idx = side == 0 ? ia : ib;
+          const scalar_t* w = side == 0 ? wa : wb;
+          const scalar_t* other = side == 0 ? vb : va;
+          for (int64_t q = 0; q < Q; ++q) {
+            bool any = false;
+            for (int64_t j = 0; j < 4; ++j) {
+              const int64_t i = idx[4 * q + j];
+              if (i >= r0 && i < r1 && w[4 * q + j] != 0) { any = true; break; }
+            }
+            if (!any) continue;
+            for (int64_t c = 0; c < C; ++c) tmp[c] = g[q * C + c] * other[q * C + c];
+            for (int64_t j = 0; j < 4; ++j) {
+              const int64_t i = idx[4 * q + j];
+              const scalar_t wj = w[4 * q + j];
+              if (i < r0 || i >= r1 || wj == 0) continue;
+              scalar_t* row = o + i * C;
+              for (int64_t c = 0; c < C; ++c) row[c] += wj * tmp[c];
+            }
+          }
+        }
+      }
+    });
+  });
+  return out;
+}

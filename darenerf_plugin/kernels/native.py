@@ -1,4 +1,5 @@
-"""The optional compiled CPU kernel for bilinear plane sampling (see bilinear_cpu.cpp for why).
+"""The optional compiled CPU kernels: bilinear plane sampling (bilinear_cpu.cpp) and the level-1 DTCWT
+(dtcwt_cpu.cpp); each file says why it exists.
 
 It is compiled on first use with ``torch.utils.cpp_extension.load_inline`` (needs a C++ compiler and ninja;
 about 30 s on 2 cores, then cached under ``$TORCH_EXTENSIONS_DIR``). If compilation is impossible the caller
@@ -18,7 +19,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-_SOURCE = Path(__file__).with_name("bilinear_cpu.cpp")
+_SOURCES = [Path(__file__).with_name(n) for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp")]
 
 
 def _ninja_on_path() -> None:
@@ -63,7 +64,7 @@ def load() -> Any | None:
         from torch.utils.cpp_extension import load_inline
 
         _ninja_on_path()
-        src = _SOURCE.read_text()
+        src = "\n".join(p.read_text() for p in _SOURCES)
         # -march=native: the build is cached per machine, so it may use this CPU's vector units (AVX-512 here);
         # the cache key includes the CPU's feature flags, so a cache copied to another CPU is never reused
         cflags = ["-O3", "-fopenmp", "-march=native"]
@@ -71,7 +72,8 @@ def load() -> Any | None:
         return load_inline(
             name=f"darenerf_planes_cpu_{digest}",
             cpp_sources=[src],
-            functions=["plane_sample", "plane_sample_backward"],
+            functions=["plane_sample", "plane_sample_backward", "plane_pair_sample", "plane_pair_sample_backward",
+                       "dtcwt_l1_analysis", "dtcwt_l1_synthesis"],
             extra_cflags=cflags,
             extra_ldflags=["-fopenmp"],
             verbose=False,
@@ -101,6 +103,26 @@ class PlaneSample(torch.autograd.Function):
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None, None]:
         idx, w = ctx.saved_tensors
         return load().plane_sample_backward(grad.contiguous(), idx, w, ctx.num_rows), None, None, None
+
+
+class PlanePairSample(torch.autograd.Function):
+    """out[k] = A_k * B_k with A_k, B_k sampled like :class:`PlaneSample` from the same ``table`` (one fused op
+    for HexPlane's plane x partner products; saves the intermediate stacking and the separate multiply)."""
+
+    @staticmethod
+    def forward(ctx: Any, table: Tensor, points: Tensor, axes_a: Tensor, dims_a: Tensor, axes_b: Tensor,
+                dims_b: Tensor) -> Tensor:
+        out, ia, wa, va, ib, wb, vb = load().plane_pair_sample(table.contiguous(), points.contiguous(), axes_a,
+                                                               dims_a, axes_b, dims_b)
+        ctx.save_for_backward(ia, wa, va, ib, wb, vb)
+        ctx.num_rows = table.shape[0]
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None, None, None, None]:
+        ia, wa, va, ib, wb, vb = ctx.saved_tensors
+        g = load().plane_pair_sample_backward(grad.contiguous(), ia, wa, va, ib, wb, vb, ctx.num_rows)
+        return g, None, None, None, None, None
 
 
 def available() -> bool:

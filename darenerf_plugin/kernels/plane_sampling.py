@@ -126,3 +126,46 @@ def sample_planes_at(
         offset += h * w
     out = F.embedding_bag(torch.cat(idxs), table, per_sample_weights=torch.cat(wts), mode="sum")
     return out.view(len(planes), -1, c)
+
+
+def sample_plane_pairs(
+    planes_a: list[Float[Tensor, "1 c _h _w"]],
+    planes_b: list[Float[Tensor, "1 c _h _w"]],
+    points: Float[Tensor, "p d"],
+    axes_a: list[tuple[int, int]],
+    axes_b: list[tuple[int, int]],
+    backend: Backend = "auto",
+) -> Float[Tensor, "k p c"]:
+    """Products A_k(u_k) * B_k(v_k) of K plane pairs with equal channel count (HexPlane's multiply fusion).
+
+    Equal to ``sample_planes_at(planes_a, ...) * sample_planes_at(planes_b, ...)``; the native backend computes
+    both factors and the product in one op (and its backward in one scatter).
+
+    Args:
+        planes_a, planes_b: K planes each, (1, C, H, W), all with the same C.
+        points: (P, D) coordinates in [-1, 1].
+        axes_a, axes_b: the two columns of ``points`` each plane reads.
+        backend: see the module docstring.
+
+    Returns:
+        (K, P, C).
+    """
+    k = len(planes_a)
+    planes = list(planes_a) + list(planes_b)
+    c = planes[0].shape[1]
+    if any(p.shape[1] != c for p in planes) or len(planes_b) != k:
+        raise ValueError("pairs sampled together need K planes on each side with equal channels")
+    use_native = backend == "native" or (backend == "auto" and planes[0].device.type == "cpu" and native.available())
+    if not use_native:
+        both = sample_planes_at(planes, points, list(axes_a) + list(axes_b), backend="embedding_bag")
+        return both[:k] * both[k:]
+    points = points.to(planes[0].dtype)
+    table = torch.cat([plane_table(p) for p in planes], dim=0)
+    offsets, dims = 0, []
+    for p in planes:
+        h, w = p.shape[-2:]
+        dims.append((offsets, h, w))
+        offsets += h * w
+    ax = lambda a: torch.tensor(a, dtype=torch.long)  # noqa: E731
+    return native.PlanePairSample.apply(table, points, ax(list(axes_a)), ax(dims[:k]), ax(list(axes_b)),
+                                        ax(dims[k:]))

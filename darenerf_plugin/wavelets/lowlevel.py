@@ -325,6 +325,22 @@ def qshift_interpolate(x: Tensor, kernels: QShiftKernels, dim: int) -> Tensor:
 # ---------------------------------------------------------------------------------------------------------------
 
 
+USE_NATIVE = True
+"""Use the compiled CPU level-1 kernels (kernels/dtcwt_cpu.cpp) when they build; the PyTorch code below is their
+reference twin (tests compare the two) and the path on other devices."""
+
+
+def _native():  # imported lazily: the compiled module is optional
+    from darenerf_plugin.kernels import native
+
+    return native.load()
+
+
+def _use_native(t: Tensor) -> bool:
+    return USE_NATIVE and t.device.type == "cpu" and t.dtype in (torch.float32, torch.float64) and \
+        _native() is not None
+
+
 class Level1Kernels(NamedTuple):
     """Depthwise correlation kernels of the two level-1 passes (see :func:`level1_kernels`)."""
 
@@ -386,6 +402,9 @@ def level1_analysis(x: Tensor, kernels: Level1Kernels) -> tuple[Tensor, Tensor]:
     bsz, hh_, ww = x.shape
     p = kernels.pad
     two, four = kernels.two.to(x.dtype), kernels.four.to(x.dtype)
+    if _use_native(x):
+        ll, yh = _native().dtcwt_l1_analysis(x.contiguous(), two.contiguous(), four.contiguous())
+        return ll, yh
     ll = x.new_empty(bsz, hh_, ww)
     yh = x.new_empty(bsz, 6, hh_ // 2, ww // 2, 2)
     cb = chunk_planes(bsz, 4 * (hh_ + 2 * p) * ww * x.element_size(), x.device)
@@ -429,6 +448,8 @@ def level1_synthesis(ll: Tensor, yh: Tensor, kernels: Level1Kernels) -> Tensor:
     bsz, hh_, ww = ll.shape
     p = kernels.pad
     two, four = kernels.two.to(ll.dtype), kernels.four.to(ll.dtype)
+    if _use_native(ll):
+        return _native().dtcwt_l1_synthesis(ll.contiguous(), yh.contiguous(), two.contiguous(), four.contiguous())
     out = ll.new_empty(bsz, hh_, ww)
     cb = chunk_planes(bsz, 4 * (hh_ + 2 * p) * ww * ll.element_size(), ll.device)
     w_two, w_four = _repeat_kernels(two, four, cb)

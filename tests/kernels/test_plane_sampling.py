@@ -49,3 +49,23 @@ def test_native_backward_is_identical_for_any_thread_count():
     finally:
         torch.set_num_threads(old)
     assert torch.equal(grads[0], grads[1])
+
+
+@pytest.mark.parametrize("backend", ["embedding_bag", "native"])
+def test_fused_pairs_equal_the_product_of_samples(backend):
+    from darenerf_plugin.kernels.plane_sampling import sample_plane_pairs
+
+    if backend == "native" and not native.available():
+        pytest.skip("native kernel not buildable here")
+    g = torch.Generator().manual_seed(2)
+    a = [torch.randn(1, 6, 9, 7, generator=g, dtype=torch.float64, requires_grad=True) for _ in range(3)]
+    b = [torch.randn(1, 6, 8, w, generator=g, dtype=torch.float64, requires_grad=True) for w in (5, 1, 3)]
+    pts = torch.rand(300, 4, generator=g, dtype=torch.float64) * 2.2 - 1.1
+    axes_a, axes_b = [(0, 1), (0, 2), (1, 2)], [(3, 2), (3, 1), (3, 0)]
+    out = sample_plane_pairs(a, b, pts, axes_a, axes_b, backend=backend)
+    ref = torch.stack([sample_plane_reference(p, pts[:, list(ax)]) * sample_plane_reference(q, pts[:, list(bx)])
+                       for p, q, ax, bx in zip(a, b, axes_a, axes_b)])
+    torch.testing.assert_close(out, ref, atol=1e-12, rtol=0)
+    cot = torch.randn(ref.shape, generator=g, dtype=torch.float64)
+    for x, y in zip(torch.autograd.grad(out, a + b, cot), torch.autograd.grad(ref, a + b, cot)):
+        torch.testing.assert_close(x, y, atol=1e-12, rtol=0)
