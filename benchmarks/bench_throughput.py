@@ -237,7 +237,7 @@ PATCHES = [
     ("darenerf_plugin.models.radiance", None, "ray_box_intersect", "ray sampling"),
     ("darenerf_plugin.models.radiance", None, "stratified_samples", "ray sampling"),
     ("darenerf_plugin.models.occupancy", "OccupancyGrid", "query", "ray sampling"),
-    ("darenerf_plugin.fields.plane_field", None, "sample_planes_at", "plane sampling"),
+    ("darenerf_plugin.fields.plane_field", None, "sample_plane_pairs", "plane sampling"),
     ("darenerf_plugin.fields.mlp", "ColorMLP", "forward", "mlp"),
     ("darenerf_plugin.models.radiance", None, "render_weights", "volume rendering"),
     ("darenerf_plugin.models.radiance", None, "composite", "volume rendering"),
@@ -298,7 +298,7 @@ def run_breakdown(methods: list[str], data: Path, case: Case, args: argparse.Nam
         bwd_nodes = {k.split(": ", 1)[1]: _time_of(e, device) / 1e3 / n for k, e in events.items()
                      if k.startswith("autograd::engine::evaluate_function: ")}
         groups = {"DTCWT": ("Level1", "QShift", "Dtcwt", "DTCWT"),
-                  "plane sampling": ("PlaneSample", "EmbeddingBag", "GridSampler")}
+                  "plane sampling": ("PlaneSample", "PlanePairSample", "EmbeddingBag", "GridSampler")}
         bwd = {g: sum(v for k, v in bwd_nodes.items() if any(p in k for p in pats)) for g, pats in groups.items()}
         bwd["other"] = max(parts["backward"] - sum(bwd.values()), 0.0)
         step_ms = 1e3 * total / n

@@ -28,6 +28,9 @@ QUICK_LLFF_STEPS = 3000
 QUICK_PLENOPTIC_STEPS = 2500
 QUICK_NDC_SAMPLES = 64  # NDC rays cross the whole frustum: the grid rule would give ~230 (64^3) to ~700 (192^3)
 QUICK_BATCH = 1024
+# Quick NeRF-synthetic preset: 4000 steps of batch 2048. Ten minutes of training on toys (2 threads) reach step
+# 2107 and 33.7 dB (BENCHMARKS.md); the whole schedule takes about 19 minutes there.
+QUICK_STATIC_STEPS = 4000
 
 
 def scaled(steps: tuple[int, ...], factor: float) -> tuple[int, ...]:
@@ -77,11 +80,12 @@ def tensorf_config(preset: str, scene: SceneInfo) -> TrainConfig:
 
 
 def _quick_static(cfg: TrainConfig, family: str) -> TrainConfig:
-    """~10 minutes on 2 CPU cores for a 100x100 scene: a smaller grid and batch, the same schedule shape."""
+    """A 100x100 scene on 2 CPU cores: a smaller grid and batch, the same schedule shape (the upsamplings and
+    alpha masks at 1.5x the paper's fractions of the run, all done by step 1400)."""
     m = cfg.model
     assert isinstance(m, RadianceModelConfig)
-    steps = 4000
-    f = steps / cfg.max_steps
+    steps = QUICK_STATIC_STEPS
+    f = 4000 / cfg.max_steps
     m.grid = dataclasses.replace(m.grid, init_voxels=64**3, final_voxels=(200 if family == "blender" else 256) ** 3,
                                  upsample_steps=scaled(m.grid.upsample_steps, f * 1.5))
     m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps[:3], f * 1.5))
@@ -147,16 +151,30 @@ def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
     return cfg
 
 
+# Quick D-NeRF-family preset. Plane learning rate and TV were chosen on the bundled twister scene (1500-step runs,
+# 20 test views, one thread; commands in BENCHMARKS.md): lr 0.02 (HexPlane's) -> 26.90 dB, 0.04 -> 27.36 dB,
+# 0.08 -> 26.74 dB; with lr 0.04, TV 1e-4 -> 27.36 dB and 1e-3 -> 27.41 dB. A short run needs the larger step: the
+# exponential decay to 0.1x leaves a 25k-step run ten times the steps at each learning rate.
+QUICK_DYNAMIC_STEPS = 2400
+QUICK_DYNAMIC_LR_GRID = 0.04
+QUICK_DYNAMIC_TV = 1e-3
+
+
 def _quick_dynamic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
+    """~10 minutes on 2 CPU cores for a 100x100, 50-frame D-NeRF scene: 48^3 -> 160^3 with the upsamplings at
+    the paper's fractions of a 4000-step run (480 / 960 / 1440), so the final grid trains for ~1000 steps."""
     m = cfg.model
     assert isinstance(m, RadianceModelConfig)
-    steps = 4000
-    f = steps / cfg.max_steps
+    steps = QUICK_DYNAMIC_STEPS
+    f = 4000 / cfg.max_steps
     t_final = max(8, min(m.grid.time_final, scene.num_times // 2))
     m.grid = dataclasses.replace(m.grid, init_voxels=48**3, final_voxels=160**3,
                                  upsample_steps=scaled(m.grid.upsample_steps, f),
                                  time_init=max(4, t_final // 2), time_final=t_final)
     m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8)
+    m.field.tv_spatial = QUICK_DYNAMIC_TV
+    m.field.tv_temporal = QUICK_DYNAMIC_TV
+    cfg.optim.lr_grid = QUICK_DYNAMIC_LR_GRID
     cfg.max_steps = steps
     cfg.datamanager.batch_size = 2048
     return cfg

@@ -15,12 +15,19 @@ from darenerf_plugin.registry import MethodSpecification
 
 # lambda_m: supplementary E.1 (dynamic scenes) and table S6's chosen setting (static scenes, 94.2 % sparsity)
 MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
+# The quick preset's lambda_m. With Adam (eps 1e-8) a logit that the data barely moves drifts by about
+# lr * lambda / (lambda + eps) per step: at 1e-11 that is 1e-3 lr, so in a few thousand steps no logit falls from
+# its initial +1 to below 0 and nothing is pruned (measured: kept fraction 1.0 after 300 steps on twister). At
+# 1e-9 it is ~0.09 lr, enough to prune such coefficients within a quick run; 2e-8 pruned to 2.4 % kept and cost
+# 1.4 dB (BENCHMARKS.md, export section).
+QUICK_MASK_WEIGHT = 1e-9
 
 
 def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg = (hexplane_config if scene.dynamic else tensorf_config)(preset, scene)
     cfg.method_name = "darenerf-s" if masks else "darenerf"
-    cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=MASK_WEIGHT[scene.kind])  # type: ignore[attr-defined]
+    weight = QUICK_MASK_WEIGHT if preset == "quick" else MASK_WEIGHT[scene.kind]
+    cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=weight)  # type: ignore[attr-defined]
     return cfg
 
 

@@ -38,7 +38,7 @@ from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext
 from darenerf_plugin.fields.mlp import ColorMLP, ColorMLPConfig
 from darenerf_plugin.kernels.plane_sampling import sample_plane_pairs
 from darenerf_plugin.kernels.regularizers import total_variation
-from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig
+from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig, Window, resample_plane
 from darenerf_plugin.planes.dense import DensePlaneConfig, DensePlanes
 
 # (width axis, height axis) of each spatial plane and the partner axis (HexPlane/TensoRF matMode / vecMode)
@@ -213,30 +213,26 @@ class PlaneField(Field):
         state = self.prepare()
         axes = lambda n, i: torch.linspace(lo[i], hi[i], n)  # noqa: E731
         new_2d, new_lines = [], []
+        win_2d: list[Window] = []
+        win_lines: list[Window] = []
         for g in GROUPS:
             for k, (a, b) in enumerate(PLANE_AXES):
-                new_2d.append(_resample(state.planes[g][k], axes(reso[a], a), axes(reso[b], b)))
+                new_2d.append(resample_plane(state.planes[g][k], axes(reso[a], a), axes(reso[b], b)))
+                win_2d.append(((lo[a], hi[a]), (lo[b], hi[b])))
         for g in GROUPS:
             for k, v in enumerate(PARTNER_AXES):
                 tx = torch.linspace(-1, 1, time_reso) if self.dynamic else torch.zeros(1)
-                (new_2d if self.dynamic else new_lines).append(_resample(state.partners[g][k], tx, axes(reso[v], v)))
-        self.planes.set_planes(new_2d)
+                (new_2d if self.dynamic else new_lines).append(resample_plane(state.partners[g][k], tx, axes(reso[v], v)))
+                (win_2d if self.dynamic else win_lines).append((((-1.0, 1.0) if self.dynamic else (0.0, 0.0)), (lo[v], hi[v])))
+        self.planes.set_planes(new_2d, win_2d)
         if self.lines is not None:
-            self.lines.set_planes(new_lines)
+            self.lines.set_planes(new_lines, win_lines)
         self.reso.copy_(torch.tensor(reso))
         self.time_reso.fill_(time_reso)
         return True
 
     def stats(self) -> dict[str, float]:
         return self.planes.stats()
-
-
-def _resample(plane: Tensor, xs: Tensor, ys: Tensor) -> Tensor:
-    """Sample a (1, C, H, W) plane on the grid xs (new width positions) x ys (new height positions), both in the
-    plane's normalised coordinates; with xs, ys = linspace(-1, 1) this is F.interpolate(align_corners=True)."""
-    gy, gx = torch.meshgrid(ys.to(plane), xs.to(plane), indexing="ij")
-    grid = torch.stack([gx, gy], -1)[None]
-    return F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=True)
 
 
 def _sample_pairs(planes: list[Tensor], partners: list[Tensor], points: Tensor, axes_p: list[tuple[int, int]],

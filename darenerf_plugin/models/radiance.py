@@ -80,9 +80,6 @@ class RadianceModelConfig(ModelConfig):
     """Optical depth is sigma * delta * distance_scale (TensoRF / HexPlane: 25)."""
     weight_threshold: float = 1e-4
     """Colour is evaluated only at samples whose weight exceeds this."""
-    random_background: bool = False
-    """For images with alpha, composite on a random colour per ray while training (HexPlane's option; the papers'
-    default is the white background, which is also what evaluation uses)."""
 
 
 def voxels_to_reso(n_voxels: int, box: Tensor) -> tuple[int, int, int]:

@@ -11,9 +11,28 @@ import abc
 import dataclasses
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import InstantiateConfig
+
+Window = tuple[tuple[float, float], tuple[float, float]]
+"""The part of an old plane a resampled plane covers: ((x0, x1), (y0, y1)) in the old plane's normalised
+coordinates (width, then height; [-1, 1] is the whole plane, align_corners=True)."""
+
+
+def resample_plane(plane: Tensor, xs: Tensor, ys: Tensor) -> Tensor:
+    """Sample a (1, C, H, W) plane on the grid xs (new width positions) x ys (new height positions), both in the
+    plane's normalised coordinates; with xs, ys = linspace(-1, 1) this is F.interpolate(align_corners=True)."""
+    gy, gx = torch.meshgrid(ys.to(plane), xs.to(plane), indexing="ij")
+    grid = torch.stack([gx, gy], -1)[None]
+    return F.grid_sample(plane, grid, mode="bilinear", padding_mode="border", align_corners=True)
+
+
+def resample_window(plane: Tensor, height: int, width: int, window: Window | None) -> Tensor:
+    """``plane`` (1, C, H, W) resampled to (1, C, height, width) over ``window`` (None: the whole plane)."""
+    (x0, x1), (y0, y1) = window if window is not None else ((-1.0, 1.0), (-1.0, 1.0))
+    return resample_plane(plane, torch.linspace(x0, x1, width), torch.linspace(y0, y1, height))
 
 
 @dataclasses.dataclass
@@ -55,8 +74,10 @@ class PlaneParam(nn.Module, abc.ABC):
         """Decode every plane now (differentiably)."""
 
     @abc.abstractmethod
-    def set_planes(self, planes: list[Tensor]) -> None:
-        """Replace the stored planes so that they decode to ``planes`` (used by resampling)."""
+    def set_planes(self, planes: list[Tensor], windows: list[Window] | None = None) -> None:
+        """Replace the stored planes so that they decode to ``planes`` (used by resampling). ``windows[i]`` says
+        which part of the old plane ``i`` the new one covers (None: all of it), so that state a parameterisation
+        keeps besides the planes (DaReNeRF-S's mask logits) can be carried over the same way."""
 
     def planes(self) -> list[Tensor]:
         """Decoded planes (1, C, H, W).

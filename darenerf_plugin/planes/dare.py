@@ -27,7 +27,7 @@ import torch
 from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import builds
-from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig
+from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig, Window, resample_window
 from darenerf_plugin.planes.masks import kept_fraction, mask_loss, straight_through_mask
 from darenerf_plugin.wavelets import Biort, QShift, dtcwt_forward, dtcwt_inverse
 
@@ -106,10 +106,28 @@ class DarePlanes(PlaneParam):
             out.append(dtcwt_inverse(lo, hs, biort=cfg.biort, qshift=cfg.qshift))
         return out
 
-    def set_planes(self, planes: list[Tensor]) -> None:
+    def set_planes(self, planes: list[Tensor], windows: list[Window] | None = None) -> None:
+        old = [m.detach().clone() for m in self.mask_logits()]
         self._encode(planes)
+        if old:
+            # Carry the mask logits over (method-spec 4.3: "re-initialise to +1 or transform the same way"): a reset
+            # would undo all pruning at every upsampling, and the short runs of the quick preset would end with
+            # nothing pruned. Each logit map is resampled over the same window as its plane.
+            wins = windows if windows is not None else [None] * len(self.lowpass)
+            with torch.no_grad():
+                for new, prev, win in zip(self.mask_logits(), old, self._mask_windows(wins)):
+                    new.copy_(_resample_logits(prev, new.shape, win))
 
     # ------------------------------------------------------------------------------------------- masks
+    def _mask_windows(self, windows: list[Window | None]) -> list[Window | None]:
+        """The window of each tensor of mask_logits(), in its order (lowpass masks, then highpass per plane)."""
+        out: list[Window | None] = []
+        if self.lowpass_mask is not None:
+            out += list(windows)
+        if self.highpass_mask is not None:
+            out += [w for w, ms in zip(windows, self.highpass_mask) for _ in ms]
+        return out
+
     def mask_logits(self) -> list[Tensor]:
         out: list[Tensor] = []
         if self.lowpass_mask is not None:
@@ -130,3 +148,13 @@ class DarePlanes(PlaneParam):
 
     def num_coefficients(self) -> int:
         return sum(p.numel() for p in self.lowpass) + sum(h.numel() for hs in self.highpass for h in hs)
+
+
+def _resample_logits(logits: Tensor, shape: torch.Size, window: Window | None) -> Tensor:
+    """Mask logits (1, C, H, W) or highpass-shaped (1, C, 6, H, W, 2) resampled to ``shape`` over ``window``."""
+    if logits.dim() == 4:
+        return resample_window(logits, shape[-2], shape[-1], window)
+    n, c, o, h, w, r = logits.shape
+    flat = logits.permute(0, 1, 2, 5, 3, 4).reshape(n, c * o * r, h, w)
+    out = resample_window(flat, shape[3], shape[4], window)
+    return out.reshape(n, c, o, r, shape[3], shape[4]).permute(0, 1, 2, 4, 5, 3)

@@ -7,7 +7,7 @@ import dataclasses
 from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import builds
-from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig
+from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig, Window
 
 
 @dataclasses.dataclass
@@ -24,5 +24,5 @@ class DensePlanes(PlaneParam):
     def decode(self) -> list[Tensor]:
         return list(self.texels)
 
-    def set_planes(self, planes: list[Tensor]) -> None:
+    def set_planes(self, planes: list[Tensor], windows: list[Window] | None = None) -> None:
         self.texels = nn.ParameterList([nn.Parameter(p.detach().clone().contiguous()) for p in planes])

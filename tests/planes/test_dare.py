@@ -89,6 +89,29 @@ def test_wavelet_domain_resampling_preserves_the_decoded_plane():
         torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
 
 
+@pytest.mark.parametrize("levels", [1, 2])
+def test_resampling_carries_the_mask_logits_over_the_same_window(levels):
+    """Pruning survives an upsampling: the logits follow their plane (whole plane, or the cropped window of a box
+    shrink) instead of being reset to "keep everything"."""
+    dp = DarePlanes(DarePlaneConfig(levels=levels, masks=True), planes(dtype=torch.float32, shapes=((2, 16, 16),)))
+    with torch.no_grad():
+        for m in dp.mask_logits():  # prune the left half (width = dim -1 for lowpass, -2 for highpass)
+            w = m.shape[-1] if m.dim() == 4 else m.shape[-2]
+            (m[..., : w // 2] if m.dim() == 4 else m[..., : w // 2, :]).fill_(-1.0)  # symmetric to the +1 init
+    kept_before = dp.stats()["mask_kept_fraction"]
+    assert kept_before == pytest.approx(0.5)
+    up = [F.interpolate(p.detach(), size=(32, 32), mode="bilinear", align_corners=True) for p in dp.decode()]
+    dp.set_planes(up)
+    assert dp.stats()["mask_kept_fraction"] == pytest.approx(0.5, abs=0.03)
+    for m in dp.mask_logits():
+        left = m[..., :2] if m.dim() == 4 else m[..., :2, :]
+        right = m[..., -2:] if m.dim() == 4 else m[..., -2:, :]
+        assert (left < 0).all() and (right > 0).all()
+    # a crop to the right half of the plane (x in [0, 1]) keeps only unpruned logits
+    dp.set_planes(up, windows=[((0.1, 1.0), (-1.0, 1.0))])
+    assert dp.stats()["mask_kept_fraction"] == 1.0
+
+
 def test_decoding_is_cached_without_grad_and_invalidated_by_updates():
     dp = DarePlanes(DarePlaneConfig(), planes(dtype=torch.float32))
     with torch.no_grad():
@@ -140,3 +163,12 @@ def test_dare_field_starts_equal_to_the_dense_field():
         sa, sb = fa.prepare(), fb.prepare()
         torch.testing.assert_close(fa.density(sa, x, t), fb.density(sb, x, t), atol=1e-5, rtol=1e-5)
         torch.testing.assert_close(fa.color(sa, x, t, d), fb.color(sb, x, t, d), atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("preset,kind,weight", [("paper", "dynamic", 1e-11), ("paper", "static", 2.5e-11),
+                                                 ("quick", "dynamic", 1e-9), ("quick", "static", 1e-9)])
+def test_darenerf_s_mask_weight_per_preset(preset, kind, weight):
+    """Supplementary E.1 / table S6 in the paper preset; the quick preset's larger weight (see QUICK_MASK_WEIGHT)."""
+    planes = registry.method("darenerf-s").make_config(preset, default_scene_info(kind)).model.field.planes
+    assert planes.masks and planes.mask_weight == weight
+    assert not registry.method("darenerf").make_config(preset, default_scene_info(kind)).model.field.planes.masks

@@ -1,0 +1,103 @@
+"""Benchmark: training throughput at the upstream configuration, measured by real training runs.
+
+The upstream figures we compare with (issue 2) are ten minutes of the official code on this 2-core machine:
+TensoRF (lego config) on toys, 261 iterations at batch 4096 (1,780 rays/s) and 1,482 at batch 1024 (2,530 rays/s);
+HexPlane (D-NeRF slim config) on twister, 294 iterations at batch 4096 (2,010 rays/s) and 1,893 at batch 1024
+(3,230 rays/s). In those ten minutes neither reaches its first upsampling (TensoRF at step 2000, HexPlane at 3000)
+nor its first alpha-mask / emptiness update, so the configuration they ran is the paper preset's *initial*
+one: TensoRF VM-192 at 128^3, HexPlane R 48/24 at 32^3 x T 16, samples per ray from the grid rule (step 0.5 voxel).
+
+This script trains ``darenerf-train METHOD --preset paper --datamanager.batch-size B`` for ``--steps`` steps (fewer
+than the first upsampling, so the configuration is exactly that one) in a subprocess, and reads the training
+clock from the run's metrics.jsonl (evaluation excluded; we set no evaluation). rays/s = rays of the steps after
+the first logged one / their training seconds, so start-up (JIT build, data loading) is not counted.
+
+Usage::
+
+    python benchmarks/bench_upstream_training.py --threads 2 --json bench_upstream_training.json
+    python benchmarks/bench_upstream_training.py --cases hexplane:1024 --steps 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from benchlib import machine_info, markdown_table
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data"
+DATA = {"tensorf": SHARED / "blender_static" / "toys", "hexplane": SHARED / "dnerf" / "twister"}
+FALLBACK = {"hexplane": REPO / "scenes" / "twister"}
+# upstream rays/s on this machine (10 minutes of the official code; issue 2)
+UPSTREAM = {("tensorf", 4096): 261 * 4096 / 600, ("tensorf", 1024): 1482 * 1024 / 600,
+            ("hexplane", 4096): 294 * 4096 / 600, ("hexplane", 1024): 1893 * 1024 / 600}
+
+
+def data_for(method: str) -> Path:
+    path = DATA[method]
+    if not path.is_dir() and method in FALLBACK:
+        path = FALLBACK[method]
+    if not path.is_dir():
+        raise SystemExit(f"{method}: dataset {DATA[method]} not found")
+    return path
+
+
+def run_case(method: str, batch: int, steps: int, threads: int, log_every: int, device: str) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        run = Path(tmp) / "run"
+        cmd = [sys.executable, "-m", "darenerf_plugin.cli.train", method, "--data", str(data_for(method)),
+               "--preset", "paper", "--max-steps", str(steps), "--threads", str(threads), "--device", device,
+               "--datamanager.batch-size", str(batch), "--log-every", str(log_every),
+               "--eval-every", str(10 * steps), "--checkpoint-every", str(10 * steps), "--output-dir", str(run)]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+        rows = [r for r in rows if "wall_seconds" in r and "loss" in r]
+        first, last = rows[0], rows[-1]
+        seconds = last["wall_seconds"] - first["wall_seconds"]
+        rays = (last["step"] - first["step"]) * batch
+        events = (run / "events.log").read_text()
+    assert "upsample" not in events, "the run upsampled: use fewer --steps"
+    ours = rays / seconds
+    up = UPSTREAM.get((method, batch))
+    return {"method": method, "batch": batch, "steps": steps, "timed_steps": last["step"] - first["step"],
+            "seconds": seconds, "rays_per_s": ours, "upstream_rays_per_s": up,
+            "speedup": ours / up if up else None, "samples_per_ray": last.get("samples_per_ray")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cases", nargs="+", default=["tensorf:4096", "tensorf:1024", "hexplane:4096", "hexplane:1024"],
+                    help="METHOD:BATCH pairs")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="steps per case (default: 60 at batch 4096, 200 at 1024; below the first upsampling)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    results = []
+    for case in args.cases:
+        method, batch = case.split(":")
+        steps = args.steps or (60 if int(batch) >= 4096 else 200)
+        r = run_case(method, int(batch), steps, args.threads, log_every=10, device=args.device)
+        print(f"{method} batch {batch}: {r['rays_per_s']:.0f} rays/s over {r['timed_steps']} steps", flush=True)
+        results.append(r)
+    table = markdown_table(["method", "batch", "timed steps", "samples/ray", "ours rays/s", "upstream rays/s",
+                            "ours / upstream"],
+                           [[r["method"], r["batch"], r["timed_steps"], r["samples_per_ray"], f"{r['rays_per_s']:.0f}",
+                             f"{r['upstream_rays_per_s']:.0f}" if r["upstream_rays_per_s"] else "-",
+                             f"{r['speedup']:.2f}x" if r["speedup"] else "-"] for r in results])
+    print(table)
+    if args.json:
+        dev = torch.device("cuda" if args.device == "cuda" else "cpu")
+        args.json.write_text(json.dumps({"machine": machine_info(dev, args.threads), "results": results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
