@@ -36,8 +36,8 @@ SHARED = REPO.parent / "shared" / "data"
 DATA = {"tensorf": SHARED / "blender_static" / "toys", "hexplane": SHARED / "dnerf" / "twister"}
 FALLBACK = {"hexplane": REPO / "scenes" / "twister"}
 # upstream rays/s on this machine (10 minutes of the official code; issue 2)
-UPSTREAM = {("tensorf", 4096): 261 * 4096 / 600, ("tensorf", 1024): 1482 * 1024 / 600,
-            ("hexplane", 4096): 294 * 4096 / 600, ("hexplane", 1024): 1893 * 1024 / 600}
+UPSTREAM_ITERS = {("tensorf", 4096): 261, ("tensorf", 1024): 1482, ("hexplane", 4096): 294, ("hexplane", 1024): 1893}
+UPSTREAM = {k: n * k[1] / 600 for k, n in UPSTREAM_ITERS.items()}
 
 
 def data_for(method: str) -> Path:
@@ -76,7 +76,9 @@ def main() -> None:
     ap.add_argument("--cases", nargs="+", default=["tensorf:4096", "tensorf:1024", "hexplane:4096", "hexplane:1024"],
                     help="METHOD:BATCH pairs")
     ap.add_argument("--steps", type=int, default=None,
-                    help="steps per case (default: 60 at batch 4096, 200 at 1024; below the first upsampling)")
+                    help="steps per case (default: the upstream's iteration count in its ten minutes, so both "
+                         "average over the same phase of training: step time grows as the density fills in and "
+                         "colour is evaluated at more samples; ~20 minutes for the four cases)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     ap.add_argument("--json", type=Path, default=None)
@@ -84,7 +86,7 @@ def main() -> None:
     results = []
     for case in args.cases:
         method, batch = case.split(":")
-        steps = args.steps or (60 if int(batch) >= 4096 else 200)
+        steps = args.steps or UPSTREAM_ITERS.get((method, int(batch)), 200)
         r = run_case(method, int(batch), steps, args.threads, log_every=10, device=args.device)
         print(f"{method} batch {batch}: {r['rays_per_s']:.0f} rays/s over {r['timed_steps']} steps", flush=True)
         results.append(r)
