@@ -16,6 +16,7 @@ Usage::
 
     python benchmarks/bench_upstream_training.py --threads 2 --json bench_upstream_training.json
     python benchmarks/bench_upstream_training.py --cases hexplane:1024 --steps 200
+    python benchmarks/bench_upstream_training.py --cases tensorf:4096:0 tensorf:4096   # one pass vs automatic
 """
 
 from __future__ import annotations
@@ -49,13 +50,16 @@ def data_for(method: str) -> Path:
     return path
 
 
-def run_case(method: str, batch: int, steps: int, threads: int, log_every: int, device: str) -> dict:
+def run_case(method: str, batch: int, steps: int, threads: int, log_every: int, device: str,
+             chunk: int | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
         cmd = [sys.executable, "-m", "darenerf_plugin.cli.train", method, "--data", str(data_for(method)),
                "--preset", "paper", "--max-steps", str(steps), "--threads", str(threads), "--device", device,
                "--datamanager.batch-size", str(batch), "--log-every", str(log_every),
                "--eval-every", str(10 * steps), "--checkpoint-every", str(10 * steps), "--output-dir", str(run)]
+        if chunk is not None:  # else the default (automatic passes)
+            cmd += ["--train-chunk", str(chunk)]
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
         rows = [r for r in rows if "wall_seconds" in r and "loss" in r]
@@ -66,7 +70,8 @@ def run_case(method: str, batch: int, steps: int, threads: int, log_every: int, 
     assert "upsample" not in events, "the run upsampled: use fewer --steps"
     ours = rays / seconds
     up = UPSTREAM.get((method, batch))
-    return {"method": method, "batch": batch, "steps": steps, "timed_steps": last["step"] - first["step"],
+    return {"method": method, "batch": batch, "train_chunk": chunk, "steps": steps,
+            "timed_steps": last["step"] - first["step"],
             "seconds": seconds, "rays_per_s": ours, "upstream_rays_per_s": up,
             "speedup": ours / up if up else None, "samples_per_ray": last.get("samples_per_ray")}
 
@@ -74,7 +79,8 @@ def run_case(method: str, batch: int, steps: int, threads: int, log_every: int, 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", nargs="+", default=["tensorf:4096", "tensorf:1024", "hexplane:4096", "hexplane:1024"],
-                    help="METHOD:BATCH pairs")
+                    help="METHOD:BATCH pairs (default passes: --train-chunk -1), or METHOD:BATCH:CHUNK to pass "
+                         "--train-chunk CHUNK (0 = the whole batch in one pass; the same step either way)")
     ap.add_argument("--steps", type=int, default=None,
                     help="steps per case (default: the upstream's iteration count in its ten minutes, so both "
                          "average over the same phase of training: step time grows as the density fills in and "
@@ -85,14 +91,19 @@ def main() -> None:
     args = ap.parse_args()
     results = []
     for case in args.cases:
-        method, batch = case.split(":")
+        method, batch, *rest = case.split(":")
+        chunk = int(rest[0]) if rest else None
         steps = args.steps or UPSTREAM_ITERS.get((method, int(batch)), 200)
-        r = run_case(method, int(batch), steps, args.threads, log_every=10, device=args.device)
-        print(f"{method} batch {batch}: {r['rays_per_s']:.0f} rays/s over {r['timed_steps']} steps", flush=True)
+        r = run_case(method, int(batch), steps, args.threads, log_every=10, device=args.device, chunk=chunk)
+        label = "auto" if chunk is None else chunk
+        print(f"{method} batch {batch} train_chunk {label}: {r['rays_per_s']:.0f} rays/s over {r['timed_steps']} "
+              "steps", flush=True)
         results.append(r)
-    table = markdown_table(["method", "batch", "timed steps", "samples/ray", "ours rays/s", "upstream rays/s",
+    table = markdown_table(["method", "batch", "--train-chunk", "timed steps", "samples/ray", "ours rays/s", "upstream rays/s",
                             "ours / upstream"],
-                           [[r["method"], r["batch"], r["timed_steps"], r["samples_per_ray"], f"{r['rays_per_s']:.0f}",
+                           [[r["method"], r["batch"], "auto" if r["train_chunk"] is None else r["train_chunk"],
+                             r["timed_steps"],
+                             r["samples_per_ray"], f"{r['rays_per_s']:.0f}",
                              f"{r['upstream_rays_per_s']:.0f}" if r["upstream_rays_per_s"] else "-",
                              f"{r['speedup']:.2f}x" if r["speedup"] else "-"] for r in results])
     print(table)

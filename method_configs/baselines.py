@@ -182,8 +182,9 @@ def _quick_dynamic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
 
 def _quick_plenoptic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
     """~10 minutes on 2 CPU cores for a 128x96, 6-camera, 30-frame video (the kitchen scene): fixed NDC sample
-    count, a small grid, time grid about half the frame count, and the hierarchical sampler with about ten
-    keyframes (the paper's 300 frames / 30)."""
+    count (for rigs that get NDC rays; kitchen's 5 training cameras are too few, see DataManagerConfig.ndc_min_cameras,
+    so it samples a world-space frustum box by the grid rule), a small grid, time grid about half the frame count,
+    and the hierarchical sampler with about ten keyframes (the paper's 300 frames / 30)."""
     m = cfg.model
     assert isinstance(m, RadianceModelConfig)
     steps = QUICK_PLENOPTIC_STEPS

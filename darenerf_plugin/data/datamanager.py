@@ -37,7 +37,15 @@ class DataManagerConfig(InstantiateConfig):
     """Background colour composited behind the rendering: auto = white when the images carry alpha (NeRF-synthetic,
     D-NeRF, as the papers do) and none otherwise; random = a random colour per ray while training."""
     ndc: Literal["auto", "on", "off"] = "auto"
-    """Normalised device coordinates: auto = on for forward-facing captures only."""
+    """Normalised device coordinates: auto = on for forward-facing captures seen from at least ndc_min_cameras
+    distinct camera positions; world-space rays otherwise."""
+    ndc_min_cameras: int = 10
+    """With ndc auto: the fewest distinct training camera positions for which a forward-facing capture gets NDC
+    rays. NDC gives every depth the same footprint in pixels, so with few cameras each view can be explained by its
+    own floaters in front of the scene, which the others never see; a world-space frustum box makes that region
+    coarse. Measured (BENCHMARKS.md, "NDC and camera count"): on the shelf scene NDC loses to world space with 5
+    and 7 training views (14.9 vs 22.1 dB, 19.3 vs 22.9 dB) and wins with 10 and 21 (25.7 vs 22.7, 28.6 vs 24.5);
+    on the 5-camera kitchen video NDC stalls at 17 dB where world space reaches 27.8 dB."""
     filter_rays_outside_box: bool = True
     """Never draw pixels whose rays miss the scene box (TensoRF / HexPlane filter them at start; not in NDC)."""
     filter_max_pixels: int = 200_000_000
@@ -60,12 +68,36 @@ class RayPlan:
     notes: tuple[tuple[str, str, str], ...]
 
 
+def distinct_camera_positions(c2w: Tensor, rel_tol: float = 1e-4) -> int:
+    """How many distinct camera centres ``c2w`` (N, 3, 4) holds (the frames of one video camera share one).
+
+    Centres closer than ``rel_tol`` times the rig's extent (the largest distance from their mean) count as one.
+    """
+    centres = c2w[:, :3, 3].double()
+    if len(centres) == 0:
+        return 0
+    extent = float((centres - centres.mean(0)).norm(dim=-1).max())
+    if extent == 0.0:
+        return 1
+    return len(torch.unique(torch.round(centres / (extent * rel_tol)), dim=0))
+
+
 def plan_rays(config: DataManagerConfig, train: DataparserOutputs) -> RayPlan:
     """Decide NDC and background compositing from the scene's properties (the data decides; flags can force)."""
     notes = []
+    if config.ndc_min_cameras < 0:
+        raise ConfigError(f"--datamanager.ndc-min-cameras must be >= 0, got {config.ndc_min_cameras}")
     if config.ndc == "auto":
-        ndc = train.forward_facing
-        notes.append(("rays", "NDC", "forward-facing capture") if ndc else ("rays", "world space", "not a forward-facing capture"))
+        if not train.forward_facing:
+            ndc = False
+            notes.append(("rays", "world space", "not a forward-facing capture"))
+        else:
+            views = distinct_camera_positions(train.cameras.c2w)
+            ndc = views >= config.ndc_min_cameras
+            notes.append(("rays", "NDC", f"forward-facing capture, {views} camera positions") if ndc else
+                         ("rays", "world space", f"forward-facing but only {views} distinct camera position(s) "
+                                                 f"(< ndc_min_cameras {config.ndc_min_cameras}): NDC would let "
+                                                 "each view fit its own near-plane floaters"))
     else:
         ndc = config.ndc == "on"
         notes.append(("rays", "NDC" if ndc else "world space", f"forced by --datamanager.ndc {config.ndc}"))

@@ -37,9 +37,14 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None) ->
     if path is None:
         raise ConfigError(f"{run}: no checkpoint to load (has the run trained a step?)")
     dev = resolve_device(device)
+    data = ckpt.load_checkpoint(path, map_location=dev)
+    trained_ndc = data["trainer"].get("ndc")
+    if trained_ndc is not None and config.datamanager.ndc == "auto":
+        # rebuild in the ray space the run was trained in, whatever the automatic choice says today
+        config = dataclasses.replace(config, datamanager=dataclasses.replace(
+            config.datamanager, ndc="on" if trained_ndc else "off"))
     torch.manual_seed(config.seed)
     pipeline = Pipeline(config, dev, training=False)
-    data = ckpt.load_checkpoint(path, map_location=dev)
     ckpt.load_model_state(pipeline.model, data["model"])
     pipeline.model.eval()
     return LoadedRun(run, config, pipeline, int(data["step"]), float(data["trainer"]["train_seconds"]), path)

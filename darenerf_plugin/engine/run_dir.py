@@ -26,7 +26,7 @@ from darenerf_plugin.errors import UserError
 CONFIG_FILE = "config.json"
 # fields that may differ between the original command and its --resume
 _RESUME_FREE = {"resume", "output_dir", "threads", "device", "log_every", "eval_every", "eval_images", "max_steps",
-                "checkpoint_every", "keep_checkpoints", "eval_chunk"}
+                "checkpoint_every", "keep_checkpoints", "eval_chunk", "train_chunk"}
 
 
 def default_run_dir(config: TrainConfig) -> Path:
@@ -63,6 +63,10 @@ def prepare_run_dir(config: TrainConfig) -> Path:
         if not config.resume:
             raise UserError(f"{run} already holds a run ({saved.get('method_name', '?')}); pass --resume to "
                             f"continue it or choose another --output-dir")
+        try:  # a config written by an older version lacks newer fields: they take their defaults, as on load
+            saved = serialize.to_dict(serialize.from_dict(TrainConfig, saved))
+        except (UserError, TypeError, ValueError, KeyError):
+            pass  # compare the raw JSON: the differing fields get named below
         diff = _diff(saved, current)
         if diff:
             raise UserError(f"{run} holds a different run: --resume differs in {', '.join(diff[:6])}"

@@ -72,6 +72,12 @@ class TrainConfig:
     """How many test images (evenly spaced) those evaluations render."""
     eval_chunk: int = 8192
     """Rays per chunk when rendering full images."""
+    train_chunk: int = -1
+    """Rays per forward/backward pass inside a training step: 0 = the whole batch in one pass; -1 = automatic (on
+    CPU, passes of about 2^18 samples, e.g. 595 rays at 440 samples per ray; on CUDA the whole batch). The
+    gradients of the passes are accumulated, so the step is the same (the photometric loss stays the mean over the
+    batch, the plane regularisers are counted once); on CPU smaller passes keep the per-sample tensors small and
+    were measured 1.6x faster at batch 4096 (BENCHMARKS.md, "Training in passes")."""
     max_nonfinite_steps: int = 20
     """Stop after this many consecutive steps with a non-finite loss or gradient (each such step is skipped)."""
     inject_nonfinite_steps: tuple[int, ...] = ()

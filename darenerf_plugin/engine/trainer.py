@@ -19,8 +19,14 @@ from darenerf_plugin.engine.optim import build_optimizer, lr_scale, set_lr
 from darenerf_plugin.engine.pipeline import Pipeline, resolve_device
 from darenerf_plugin.engine.run_dir import prepare_run_dir
 from darenerf_plugin.engine.train_config import TrainConfig
-from darenerf_plugin.errors import TrainingDiverged
+from darenerf_plugin.errors import ConfigError, TrainingDiverged
 from darenerf_plugin.eval.metrics import psnr
+
+
+# Samples per training pass on CPU with train_chunk -1. One pass over 4096 rays x 440 samples makes per-sample
+# tensors of hundreds of MB; passes of ~2^18 samples keep them small and were measured faster (BENCHMARKS.md,
+# "Training in passes": 3091 -> 4839 rays/s for TensoRF at batch 4096 in 512-ray passes).
+AUTO_PASS_SAMPLES = 2**18
 
 
 class Interrupted(Exception):
@@ -49,6 +55,9 @@ class Trainer:
         self.quiet = quiet
         self.on_step = on_step
         self.device = resolve_device(config.device)
+        if config.train_chunk < -1:
+            raise ConfigError(f"--train-chunk must be -1 (automatic), 0 (whole batch) or a ray count, "
+                              f"got {config.train_chunk}")
         if config.threads > 0:
             torch.set_num_threads(config.threads)
         torch.manual_seed(config.seed)  # plane initialisation draws from the global generator
@@ -79,7 +88,10 @@ class Trainer:
             "rng": {"torch": torch.get_rng_state(), "data": self.datamanager.generator.get_state(),
                     "jitter": self.jitter.get_state()},
             "trainer": {"train_seconds": self.train_seconds, "reset_step": self.reset_step,
-                        "nonfinite_total": self.nonfinite_total, "method": self.config.method_name},
+                        "nonfinite_total": self.nonfinite_total, "method": self.config.method_name,
+                        # the ray space the planes were trained in: evaluation must use the same one even if the
+                        # automatic choice (datamanager.plan_rays) changes between versions
+                        "ndc": self.datamanager.plan.ndc},
         }
 
     def save(self) -> Path:
@@ -103,6 +115,11 @@ class Trainer:
         self.jitter.set_state(data["rng"]["jitter"].cpu())
         self.step = int(data["step"])
         tr = data["trainer"]
+        if "ndc" in tr and bool(tr["ndc"]) != self.datamanager.plan.ndc:
+            space = "NDC" if tr["ndc"] else "world-space"
+            raise ConfigError(f"{path}: trained with {space} rays but this run plans "
+                              f"{'NDC' if self.datamanager.plan.ndc else 'world-space'} rays; resume with "
+                              f"--datamanager.ndc {'on' if tr['ndc'] else 'off'}")
         self.train_seconds = float(tr["train_seconds"])
         self.reset_step = int(tr["reset_step"])
         self.nonfinite_total = int(tr["nonfinite_total"])
@@ -130,15 +147,10 @@ class Trainer:
         scale = lr_scale(cfg.optim, self.step, cfg.max_steps, self.reset_step)
         set_lr(self.optimizer, scale)
         batch = self.datamanager.next_batch(self.step)
-        out = self.model(batch)
-        losses = self.model.losses(out, batch, scale)
-        loss = sum(losses.values())
-        if self.step in cfg.inject_nonfinite_steps:
-            loss = loss * float("nan")
         self.optimizer.zero_grad(set_to_none=True)
-        ok = bool(torch.isfinite(loss))
-        if ok and loss.requires_grad:  # a batch whose rays all miss the box has no graph: nothing to learn
-            loss.backward()
+        losses, num_samples, ok = self._forward_backward(batch, scale)
+        loss = sum(losses.values())
+        if ok:
             ok = self._grads_finite()
         if not ok:
             self.optimizer.zero_grad(set_to_none=True)
@@ -159,8 +171,47 @@ class Trainer:
         self.optimizer.step()
         mse = float(losses["mse"].detach())
         return {"loss": float(loss.detach()), "mse": mse, "train_psnr": -10 * math.log10(max(mse, 1e-12)),
-                "lr_scale": scale, "samples": float(out["num_samples"]),
+                "lr_scale": scale, "samples": num_samples,
                 **{f"loss_{k}": float(v.detach()) for k, v in losses.items() if k != "mse"}}
+
+    def pass_rays(self, n: int) -> int:
+        """Rays per forward/backward pass for a batch of ``n`` (see ``TrainConfig.train_chunk``)."""
+        want = self.config.train_chunk
+        if want == -1:
+            spr = self.model.samples_per_ray()
+            if self.device.type == "cuda" or not spr:
+                return n
+            want = max(64, AUTO_PASS_SAMPLES // spr)
+        return want if 0 < want < n else n
+
+    def _forward_backward(self, batch, scale: float) -> tuple[dict[str, torch.Tensor], float, bool]:
+        """Losses of ``batch`` and their gradients, in passes of at most ``train_chunk`` rays.
+
+        Each pass back-propagates its share of the batch-mean photometric loss (weight rays / batch), and the first
+        pass also the plane regularisers, so the accumulated gradient equals one pass over the whole batch. Returns
+        the detached losses summed over passes, the number of samples, and whether the loss is finite.
+        """
+        n = len(batch)
+        chunk = self.pass_rays(n)
+        total: dict[str, torch.Tensor] = {}
+        samples = 0.0
+        for start in range(0, n, chunk):
+            part = batch if chunk == n else batch.slice(start, start + chunk)
+            out = self.model(part)
+            losses = self.model.losses(out, part, scale)
+            weight = len(part) / n
+            losses = {k: (v * weight if k == "mse" else v) for k, v in losses.items() if k == "mse" or start == 0}
+            loss = sum(losses.values())
+            if self.step in self.config.inject_nonfinite_steps:
+                loss = loss * float("nan")
+            if not bool(torch.isfinite(loss)):
+                return {k: v.detach() for k, v in losses.items()}, samples, False
+            if loss.requires_grad:  # a batch whose rays all miss the box has no graph: nothing to learn
+                loss.backward()
+            for k, v in losses.items():
+                total[k] = total[k] + v.detach() if k in total else v.detach()
+            samples += float(out["num_samples"])
+        return total, samples, True
 
     @torch.no_grad()
     def evaluate_psnr(self, n_images: int | None = None) -> float | None:

@@ -58,6 +58,11 @@ class Model(nn.Module, abc.ABC):
         the optimiser."""
         return []
 
+    def samples_per_ray(self) -> int | None:
+        """Sample slots per ray at the current resolution (None when the model does not know): sizes the
+        trainer's automatic training passes."""
+        return None
+
     @abc.abstractmethod
     def forward(self, batch: RayBatch, jitter: bool = True) -> dict[str, Tensor]:
         """Render a batch: at least ``rgb`` (R, 3)."""

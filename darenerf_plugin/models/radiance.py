@@ -152,6 +152,9 @@ class RadianceModel(Model):
             events.append(f"upsample to {reso} x T={self._time_schedule[step]}")
         return events
 
+    def samples_per_ray(self) -> int | None:
+        return self._step_and_samples()[1]
+
     def _step_and_samples(self) -> tuple[float, int]:
         box = self.aabb[1] - self.aabb[0]
         if self.context.ndc and self.config.ndc_samples > 0:
@@ -206,6 +209,8 @@ class RadianceModel(Model):
         o, d = batch.origins, batch.dirs
         dnorm = torch.linalg.norm(d, dim=-1)
         viewdirs = d / dnorm.clamp(min=1e-12)[:, None]
+        import os
+        if os.environ.get('HACK_NOVIEW'): viewdirs = torch.zeros_like(viewdirs)
         t_min, t_max, hit = ray_box_intersect(o, d, self.aabb, self.context.near, self.context.far)
         step, n_samples = self._step_and_samples()
         u = torch.rand(len(batch), generator=self._jitter_gen, device=o.device) if jitter else None

@@ -1,0 +1,40 @@
+"""A training step split into passes of ``train_chunk`` rays accumulates the same gradient as one pass."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from darenerf_plugin.cli.train import build_config
+from darenerf_plugin.engine.trainer import Trainer
+from tests.engine.test_train_smoke import micro
+
+
+@pytest.mark.parametrize("method,kind", [("tensorf", "static"), ("darenerf", "dynamic")])
+def test_chunked_step_has_the_same_gradient(method, kind, static_scene, dynamic_scene, tmp_path):
+    scene = dynamic_scene if kind == "dynamic" else static_scene
+    cfg = micro(build_config(method, ["--data", str(scene)]), tmp_path / "run")
+    cfg.datamanager.batch_size = 96
+    trainer = Trainer(cfg, quiet=True)
+    trainer.model.before_step(0)
+    batch = trainer.datamanager.next_batch(0)
+    grads, scalars = [], []
+    for chunk in (0, 40):  # 40 + 40 + 16 rays: uneven passes
+        trainer.config = dataclasses.replace(cfg, train_chunk=chunk)
+        trainer.model.zero_grad(set_to_none=True)
+        # the same per-ray jitter in both runs (drawn pass by pass from the same generator state)
+        trainer.model._jitter_gen.manual_seed(123)
+        losses, samples, ok = trainer._forward_backward(batch, 1.0)
+        assert ok
+        grads.append({n: p.grad.clone() for n, p in trainer.model.named_parameters() if p.grad is not None})
+        scalars.append(({k: float(v) for k, v in losses.items()}, samples))
+    whole, chunked = grads
+    assert whole.keys() == chunked.keys() and len(whole) > 4
+    for name in whole:
+        scale = float(whole[name].abs().max()) + 1e-12
+        assert torch.allclose(whole[name], chunked[name], rtol=1e-4, atol=1e-5 * scale), name
+    # losses (photometric mean, regularisers once) and sample counts agree too
+    assert scalars[0][1] == scalars[1][1]
+    assert scalars[0][0].keys() == scalars[1][0].keys()
+    for k in scalars[0][0]:
+        assert scalars[0][0][k] == pytest.approx(scalars[1][0][k], rel=1e-5), k
