@@ -29,7 +29,7 @@ QUICK_PLENOPTIC_STEPS = 2500
 QUICK_NDC_SAMPLES = 64  # NDC rays cross the whole frustum: the grid rule would give ~230 (64^3) to ~700 (192^3)
 QUICK_BATCH = 1024
 # Quick NeRF-synthetic preset: 4000 steps of batch 2048. Ten minutes of training on toys (2 threads) reach step
-# 2107 and 33.7 dB (BENCHMARKS.md); the whole schedule takes about 19 minutes there.
+# 2175 and 33.6 dB (BENCHMARKS.md); the whole schedule takes about 19 minutes there.
 QUICK_STATIC_STEPS = 4000
 
 
