@@ -188,16 +188,21 @@ class Trainer:
         """Losses of ``batch`` and their gradients, in passes of at most ``train_chunk`` rays.
 
         Each pass back-propagates its share of the batch-mean photometric loss (weight rays / batch), and the first
-        pass also the plane regularisers, so the accumulated gradient equals one pass over the whole batch. Returns
-        the detached losses summed over passes, the number of samples, and whether the loss is finite.
+        pass also the plane regularisers, so the accumulated gradient equals one pass over the whole batch. The
+        passes share one prepared state where the model offers it (``Model.prepare_passes``: DaReNeRF decodes its
+        planes once per step, not once per pass). Returns the detached losses summed over passes, the number of
+        samples, and whether the loss is finite.
         """
         n = len(batch)
         chunk = self.pass_rays(n)
+        # several passes share one prepared state (planes decoded once); its gradient goes back once at the end
+        shared = self.model.prepare_passes() if chunk < n else None
+        state, pairs = shared if shared is not None else (None, [])
         total: dict[str, torch.Tensor] = {}
         samples = 0.0
         for start in range(0, n, chunk):
             part = batch if chunk == n else batch.slice(start, start + chunk)
-            out = self.model(part)
+            out = self.model(part) if state is None else self.model(part, state=state)
             losses = self.model.losses(out, part, scale)
             weight = len(part) / n
             losses = {k: (v * weight if k == "mse" else v) for k, v in losses.items() if k == "mse" or start == 0}
@@ -211,6 +216,9 @@ class Trainer:
             for k, v in losses.items():
                 total[k] = total[k] + v.detach() if k in total else v.detach()
             samples += float(out["num_samples"])
+        back = [(computed, leaf.grad) for computed, leaf in pairs if leaf.grad is not None and computed.requires_grad]
+        if back:
+            torch.autograd.backward([c for c, _ in back], [g for _, g in back])
         return total, samples, True
 
     @torch.no_grad()

@@ -50,6 +50,11 @@ class Field(nn.Module, abc.ABC):
         """Per-step state shared by all density/colour calls of the step (default: none)."""
         return None
 
+    def detach_state(self, state: Any) -> tuple[Any, list[tuple[Tensor, Tensor]]] | None:
+        """``state`` with its tensors replaced by detached leaves, and the ``(tensor, leaf)`` pairs, so several
+        training passes can share one :meth:`prepare` (see ``Model.prepare_passes``). None: not supported."""
+        return None
+
     @abc.abstractmethod
     def density(self, state: Any, x: Float[Tensor, "p 3"], t: Float[Tensor, "p 1"] | None) -> Float[Tensor, " p"]:
         """Volume density sigma >= 0 at normalised points ``x`` (and times ``t`` in [-1, 1])."""

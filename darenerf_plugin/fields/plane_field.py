@@ -153,6 +153,18 @@ class PlaneField(Field):
             partners = {g: lines[3 * i: 3 * i + 3] for i, g in enumerate(GROUPS)}
         return PlaneFieldState(planes, partners)
 
+    def detach_state(self, state: PlaneFieldState) -> tuple[PlaneFieldState, list[tuple[Tensor, Tensor]]]:
+        pairs: list[tuple[Tensor, Tensor]] = []
+
+        def leaves(groups: dict[str, list[Tensor]]) -> dict[str, list[Tensor]]:
+            out = {}
+            for g, tensors in groups.items():
+                out[g] = [t.detach().requires_grad_(t.requires_grad) for t in tensors]
+                pairs.extend(zip(tensors, out[g]))
+            return out
+
+        return PlaneFieldState(leaves(state.planes), leaves(state.partners)), pairs
+
     def _fused(self, state: PlaneFieldState, group: str, x: Tensor, t: Tensor | None) -> list[Tensor]:
         """f_k = P_k(u_k) * Q_k(v_k, t) for k = 1..3, each (P, R_k)."""
         # columns 0-2: x, y, z; column 3: time (dynamic) or 0 (a TensoRF line is a width-1 plane)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -63,9 +64,16 @@ class Model(nn.Module, abc.ABC):
         trainer's automatic training passes."""
         return None
 
+    def prepare_passes(self) -> tuple[Any, list[tuple[Tensor, Tensor]]] | None:
+        """For a step trained in several passes: the state shared by all passes, computed once (e.g. planes
+        decoded once), and ``(computed, leaf)`` pairs. Every pass gets ``forward(..., state=state)``; the state holds
+        the detached leaves, and after the last pass the trainer back-propagates the leaves' accumulated gradients
+        through the computed tensors once. None (the default): each pass prepares its own state."""
+        return None
+
     @abc.abstractmethod
-    def forward(self, batch: RayBatch, jitter: bool = True) -> dict[str, Tensor]:
-        """Render a batch: at least ``rgb`` (R, 3)."""
+    def forward(self, batch: RayBatch, jitter: bool = True, state: Any = None) -> dict[str, Tensor]:
+        """Render a batch: at least ``rgb`` (R, 3). ``state``: from :meth:`prepare_passes` (None: prepare it)."""
 
     @abc.abstractmethod
     def losses(self, outputs: dict[str, Tensor], batch: RayBatch, lr_scale: float) -> dict[str, Tensor]:

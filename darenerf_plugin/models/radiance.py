@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -204,13 +205,15 @@ class RadianceModel(Model):
     def _normalize(self, pts: Tensor) -> Tensor:
         return (pts - self.aabb[0]) / (self.aabb[1] - self.aabb[0]) * 2 - 1
 
-    def forward(self, batch: RayBatch, jitter: bool = True) -> dict[str, Tensor]:
-        state = self.field.prepare()
+    def prepare_passes(self) -> tuple[Any, list[tuple[Tensor, Tensor]]] | None:
+        return self.field.detach_state(self.field.prepare())
+
+    def forward(self, batch: RayBatch, jitter: bool = True, state: Any = None) -> dict[str, Tensor]:
+        if state is None:
+            state = self.field.prepare()
         o, d = batch.origins, batch.dirs
         dnorm = torch.linalg.norm(d, dim=-1)
         viewdirs = d / dnorm.clamp(min=1e-12)[:, None]
-        import os
-        if os.environ.get('HACK_NOVIEW'): viewdirs = torch.zeros_like(viewdirs)
         t_min, t_max, hit = ray_box_intersect(o, d, self.aabb, self.context.near, self.context.far)
         step, n_samples = self._step_and_samples()
         u = torch.rand(len(batch), generator=self._jitter_gen, device=o.device) if jitter else None

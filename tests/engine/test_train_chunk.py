@@ -10,12 +10,20 @@ from darenerf_plugin.engine.trainer import Trainer
 from tests.engine.test_train_smoke import micro
 
 
-@pytest.mark.parametrize("method,kind", [("tensorf", "static"), ("darenerf", "dynamic")])
-def test_chunked_step_has_the_same_gradient(method, kind, static_scene, dynamic_scene, tmp_path):
+@pytest.mark.parametrize("method,kind,shared", [("tensorf", "static", True), ("darenerf", "dynamic", True),
+                                                ("darenerf", "dynamic", False)])
+def test_chunked_step_has_the_same_gradient(method, kind, shared, static_scene, dynamic_scene, tmp_path,
+                                            monkeypatch):
+    """shared: the passes share one decoded state (Model.prepare_passes); else each pass decodes its own."""
     scene = dynamic_scene if kind == "dynamic" else static_scene
     cfg = micro(build_config(method, ["--data", str(scene)]), tmp_path / "run")
     cfg.datamanager.batch_size = 96
     trainer = Trainer(cfg, quiet=True)
+    decodes = []
+    prepare = trainer.model.field.prepare
+    monkeypatch.setattr(trainer.model.field, "prepare", lambda: decodes.append(1) or prepare())
+    if not shared:
+        monkeypatch.setattr(trainer.model, "prepare_passes", lambda: None)
     trainer.model.before_step(0)
     batch = trainer.datamanager.next_batch(0)
     grads, scalars = [], []
@@ -24,8 +32,10 @@ def test_chunked_step_has_the_same_gradient(method, kind, static_scene, dynamic_
         trainer.model.zero_grad(set_to_none=True)
         # the same per-ray jitter in both runs (drawn pass by pass from the same generator state)
         trainer.model._jitter_gen.manual_seed(123)
+        decodes.clear()
         losses, samples, ok = trainer._forward_backward(batch, 1.0)
         assert ok
+        assert len(decodes) == (1 if chunk == 0 or shared else 3)
         grads.append({n: p.grad.clone() for n, p in trainer.model.named_parameters() if p.grad is not None})
         scalars.append(({k: float(v) for k, v in losses.items()}, samples))
     whole, chunked = grads
