@@ -71,7 +71,8 @@ class RayPlan:
 def distinct_camera_positions(c2w: Tensor, rel_tol: float = 1e-4) -> int:
     """How many distinct camera centres ``c2w`` (N, 3, 4) holds (the frames of one video camera share one).
 
-    Centres closer than ``rel_tol`` times the rig's extent (the largest distance from their mean) count as one.
+    Centres are compared on a grid of ``rel_tol`` times the rig's extent (the largest distance from their mean), so
+    repeated poses and float noise count once; distinct viewpoints are many grid cells apart.
     """
     centres = c2w[:, :3, 3].double()
     if len(centres) == 0:
