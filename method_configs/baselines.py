@@ -31,6 +31,9 @@ QUICK_BATCH = 1024
 # Quick NeRF-synthetic preset: 4000 steps of batch 2048. Ten minutes of training on toys (2 threads) reach step
 # 2175 and 33.6 dB (BENCHMARKS.md); the whole schedule takes about 19 minutes there.
 QUICK_STATIC_STEPS = 4000
+# Both quick NeRF-synthetic / D-NeRF schedules place their upsamplings and occupancy updates at the paper preset's
+# fractions of a run of this length (the D-NeRF preset then stops earlier, at QUICK_DYNAMIC_STEPS).
+QUICK_SCHEDULE_STEPS = 4000
 
 
 def scaled(steps: tuple[int, ...], factor: float) -> tuple[int, ...]:
@@ -85,7 +88,7 @@ def _quick_static(cfg: TrainConfig, family: str) -> TrainConfig:
     m = cfg.model
     assert isinstance(m, RadianceModelConfig)
     steps = QUICK_STATIC_STEPS
-    f = 4000 / cfg.max_steps
+    f = QUICK_SCHEDULE_STEPS / cfg.max_steps
     m.grid = dataclasses.replace(m.grid, init_voxels=64**3, final_voxels=(200 if family == "blender" else 256) ** 3,
                                  upsample_steps=scaled(m.grid.upsample_steps, f * 1.5))
     m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps[:3], f * 1.5))
@@ -166,7 +169,7 @@ def _quick_dynamic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
     m = cfg.model
     assert isinstance(m, RadianceModelConfig)
     steps = QUICK_DYNAMIC_STEPS
-    f = 4000 / cfg.max_steps
+    f = QUICK_SCHEDULE_STEPS / cfg.max_steps
     t_final = max(8, min(m.grid.time_final, scene.num_times // 2))
     m.grid = dataclasses.replace(m.grid, init_voxels=48**3, final_voxels=160**3,
                                  upsample_steps=scaled(m.grid.upsample_steps, f),

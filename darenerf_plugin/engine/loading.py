@@ -38,11 +38,14 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None) ->
         raise ConfigError(f"{run}: no checkpoint to load (has the run trained a step?)")
     dev = resolve_device(device)
     data = ckpt.load_checkpoint(path, map_location=dev)
-    trained_ndc = data["trainer"].get("ndc")
-    if trained_ndc is not None and config.datamanager.ndc == "auto":
+    if config.datamanager.ndc == "auto":
         # rebuild in the ray space the run was trained in, whatever the automatic choice says today
-        config = dataclasses.replace(config, datamanager=dataclasses.replace(
-            config.datamanager, ndc="on" if trained_ndc else "off"))
+        trained_ndc = data["trainer"].get("ndc")
+        if trained_ndc is not None:
+            dm = dataclasses.replace(config.datamanager, ndc="on" if trained_ndc else "off")
+        else:  # a checkpoint from before ray spaces were recorded: NDC then went to every forward-facing capture
+            dm = dataclasses.replace(config.datamanager, ndc_min_cameras=0)
+        config = dataclasses.replace(config, datamanager=dm)
     torch.manual_seed(config.seed)
     pipeline = Pipeline(config, dev, training=False)
     ckpt.load_model_state(pipeline.model, data["model"])

@@ -115,11 +115,15 @@ class Trainer:
         self.jitter.set_state(data["rng"]["jitter"].cpu())
         self.step = int(data["step"])
         tr = data["trainer"]
-        if "ndc" in tr and bool(tr["ndc"]) != self.datamanager.plan.ndc:
-            space = "NDC" if tr["ndc"] else "world-space"
+        trained_ndc = tr.get("ndc")
+        if trained_ndc is None and self.config.datamanager.ndc == "auto":
+            # a checkpoint from before ray spaces were recorded: NDC then went to every forward-facing capture
+            trained_ndc = self.datamanager.train.forward_facing
+        if trained_ndc is not None and bool(trained_ndc) != self.datamanager.plan.ndc:
+            space = "NDC" if trained_ndc else "world-space"
             raise ConfigError(f"{path}: trained with {space} rays but this run plans "
                               f"{'NDC' if self.datamanager.plan.ndc else 'world-space'} rays; resume with "
-                              f"--datamanager.ndc {'on' if tr['ndc'] else 'off'}")
+                              f"--datamanager.ndc {'on' if trained_ndc else 'off'}")
         self.train_seconds = float(tr["train_seconds"])
         self.reset_step = int(tr["reset_step"])
         self.nonfinite_total = int(tr["nonfinite_total"])

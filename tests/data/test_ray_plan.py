@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import subprocess
 import sys
@@ -116,7 +115,15 @@ def test_evaluation_keeps_the_ray_space_the_run_was_trained_in(tmp_path):
 
     loaded = load_run(run, device="cpu")
     assert loaded.pipeline.datamanager.plan.ndc
-    assert dataclasses.asdict(loaded.config.datamanager)["ndc"] == "on"
+    assert loaded.config.datamanager.ndc == "on"
+
+    # a checkpoint written before ray spaces were recorded: NDC went to every forward-facing capture then
+    path = run / "checkpoints" / "step-000000002.pt"
+    data = torch.load(path, weights_only=True)
+    del data["trainer"]["ndc"]
+    torch.save(data, path)
+    legacy = load_run(run, device="cpu")
+    assert legacy.pipeline.datamanager.plan.ndc and legacy.config.datamanager.ndc_min_cameras == 0
 
 
 def test_resume_refuses_another_ray_space_and_accepts_older_configs(tmp_path):

@@ -295,3 +295,36 @@ def test_kitchen(shared_data, tmp_path):
                                atol=1e-5)
     test.images.load_all()
     np.testing.assert_array_equal(test.images.image(17), decoded(root / "cam00.mp4")[17])
+
+
+def test_kitchen_ndc_rays_of_one_point_meet(shared_data, tmp_path):
+    """A world point seen by cam00 and by each training camera (projected with the true cameras): the two pixels'
+    NDC rays meet there, so the NDC warp is consistent across the rig (kitchen trains in world space by default,
+    because it has too few cameras, not because of its geometry)."""
+    from darenerf_plugin.data.datamanager import DataManagerConfig, make_rays, plan_rays
+
+    root = shared_data / "plenoptic" / "kitchen"
+    parser = config(root, tmp_path).setup()
+    train, test = parser.get_outputs("train"), parser.get_outputs("test")
+    plan = plan_rays(DataManagerConfig(ndc="on"), train)
+    gt = json.loads((root / "gt_cameras.json").read_text())
+    f, cx, cy = gt["fx"], gt["cx"], gt["cy"]
+    cams = {fr["file"][:5]: np.array(fr["c2w_blender_opengl"]) for fr in gt["frames"]}
+
+    def ray(data, img: int, u: float, v: float) -> tuple[np.ndarray, np.ndarray]:
+        # make_rays goes through pixel centres (col + 0.5, row + 0.5)
+        o, d, _ = make_rays(data, plan, torch.tensor([img]), torch.tensor([v - 0.5]), torch.tensor([u - 0.5]),
+                            torch.device("cpu"))
+        return o[0].double().numpy(), d[0].double().numpy()
+
+    for cam in range(1, 6):
+        for u, v, depth in [(30.5, 20.5, 4.0), (100.5, 70.5, 3.0), (64.0, 48.0, 6.0)]:
+            m = cams["cam00"]
+            x = m[:3, 3] + m[:3, :3] @ np.array([(u - cx) / f, -(v - cy) / f, -1.0]) * depth
+            mk = cams[f"cam{cam:02d}"]
+            xc = mk[:3, :3].T @ (x - mk[:3, 3])
+            u2, v2 = cx + f * xc[0] / -xc[2], cy - f * xc[1] / -xc[2]
+            o1, d1 = ray(test, 0, u, v)
+            o2, d2 = ray(train, 30 * (cam - 1), u2, v2)
+            n = np.cross(d1, d2)
+            assert abs(np.dot(o2 - o1, n)) / np.linalg.norm(n) < 1e-5, (cam, u, v)
