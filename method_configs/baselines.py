@@ -114,6 +114,12 @@ def _quick_llff(cfg: TrainConfig) -> TrainConfig:
     return cfg
 
 
+# HexPlane binarises its emptiness voxels at alpha 1e-3 (TensoRF's alpha masks use 1e-4). The quick presets keep
+# 1e-4: their schedules were measured with it, and on small, short runs a lower threshold culls less real content.
+HEXPLANE_EMPTINESS_THRESHOLD = 1e-3
+QUICK_EMPTINESS_THRESHOLD = 1e-4
+
+
 def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
     """HexPlane (Slim: multiply-concat fusion, plain density) on a dynamic scene."""
     family = dynamic_family(scene)
@@ -127,7 +133,8 @@ def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
         # upsamplings that is 67 -> 144 -> 300, HexPlane's 66 -> 141 -> 300
         grid = GridScheduleConfig(init_voxels=64**3, final_voxels=512**3, upsample_steps=(20000, 40000, 70000),
                                   time_init=31, time_final=300)
-        occ = OccupancyConfig(update_steps=(30000, 50000, 80000), shrink_box=False)
+        occ = OccupancyConfig(update_steps=(30000, 50000, 80000), shrink_box=False,
+                              threshold=HEXPLANE_EMPTINESS_THRESHOLD)
         steps = 100000
         # DyNeRF hierarchical training as DaReNeRF runs it (supplementary E.1): ISG gamma 0.02 on keyframes
         # (10k), ISG gamma 0.02 (50k), IST with floor 0.2 (40k); keyframes every 30 frames (HexPlane key_f_num).
@@ -142,7 +149,8 @@ def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
                                  tv_spatial=1e-4, tv_temporal=1e-4)
         grid = GridScheduleConfig(init_voxels=32**3, final_voxels=200**3, upsample_steps=(3000, 6000, 9000),
                                   time_init=16, time_final=24)
-        occ = OccupancyConfig(update_steps=(4000, 8000, 10000), shrink_box=False)
+        occ = OccupancyConfig(update_steps=(4000, 8000, 10000), shrink_box=False,
+                              threshold=HEXPLANE_EMPTINESS_THRESHOLD)
         steps = 25000
         sampler = None
     model = RadianceModelConfig(field=field, grid=grid, occupancy=occ)
@@ -174,7 +182,8 @@ def _quick_dynamic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
     m.grid = dataclasses.replace(m.grid, init_voxels=48**3, final_voxels=160**3,
                                  upsample_steps=scaled(m.grid.upsample_steps, f),
                                  time_init=max(4, t_final // 2), time_final=t_final)
-    m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8)
+    m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8,
+                                      threshold=QUICK_EMPTINESS_THRESHOLD)
     m.field.tv_spatial = QUICK_DYNAMIC_TV
     m.field.tv_temporal = QUICK_DYNAMIC_TV
     cfg.optim.lr_grid = QUICK_DYNAMIC_LR_GRID
@@ -196,7 +205,8 @@ def _quick_plenoptic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
     m.grid = dataclasses.replace(m.grid, init_voxels=32**3, final_voxels=128**3,
                                  upsample_steps=scaled(m.grid.upsample_steps, f),
                                  time_init=max(4, t_final // 2), time_final=t_final)
-    m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8)
+    m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8,
+                                      threshold=QUICK_EMPTINESS_THRESHOLD)
     m.ndc_samples = QUICK_NDC_SAMPLES
     sampler = cfg.datamanager.sampler
     assert isinstance(sampler, HierarchicalSamplerConfig)

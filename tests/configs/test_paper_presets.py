@@ -1,0 +1,140 @@
+"""Every value of the ``paper`` presets against the DaReNeRF supplementary, section E (and the upstream configs the
+supplementary defers to: HexPlane's dnerf_slim.yaml / nv3d.yaml, TensoRF's lego.txt / flower.txt).
+
+The expected values are written out here by hand from the text, not read from the code, so that changing a preset
+value fails this test. Each row cites where the value comes from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from darenerf_plugin import registry
+from darenerf_plugin.data.importance import HierarchicalSamplerConfig
+from darenerf_plugin.data.scene import SceneInfo
+from darenerf_plugin.planes.dare import DarePlaneConfig
+from darenerf_plugin.planes.dense import DensePlaneConfig
+
+
+def _scene(family: str) -> SceneInfo:
+    dynamic = family in ("dnerf", "plenoptic")
+    forward = family in ("llff", "plenoptic")
+    return SceneInfo(family=family, dynamic=dynamic, forward_facing=forward, has_alpha=not forward,
+                     num_times=300 if family == "plenoptic" else (50 if dynamic else 1), image_hw=(400, 400),
+                     num_train_images=100, scene_box=((-1.5,) * 3, (1.5,) * 3), near=2.0, far=6.0)
+
+
+# family -> (methods, expected values). Sources:
+#   dnerf:     supplementary E.2 (R 48/24, box 1.5, 32^3 -> 200^3 at 3k/6k/9k, emptiness 4k/8k/10k, 25k steps,
+#              lr 0.02 / 0.001, Adam 0.9/0.99); HexPlane dnerf_slim.yaml (time grid 16 -> 24, TV 1e-4, batch 4096,
+#              emptiness threshold 1e-3, no LR reset at upsampling)
+#   plenoptic: supplementary E.1 (64^3 doubled at 20k/40k/70k to 512^3, emptiness 30k/50k/80k, lr 0.02 / 0.001,
+#              TV 1e-5 spatial / 2e-5 spatio-temporal, 100k steps with stages 10k/50k/40k, ISG gamma 0.02 twice,
+#              IST 0.2, lambda_m 1e-11); HexPlane nv3d.yaml (components 24 / 48 as D-NeRF here, relu density,
+#              no PE, time grid 31 -> 300, keyframes every 30 frames, emptiness threshold 1e-3)
+#   blender:   supplementary E.3 (TensoRF VM-192: 16x3 / 48x3, 128^3 -> 300^3 at 2k/3k/4k/5.5k/7k, alpha masks at
+#              2k/4k/6k/11k/16k/26k, 30k steps, batch 4096, lr 0.02 / 0.001); TensoRF lego.txt (L1 8e-5 -> 4e-5,
+#              LR reset at upsampling, alpha threshold 1e-4)
+#   llff:      supplementary E.3 (TensoRF VM-96: 16,4,4 / 48,12,12, 128^3 -> 640^3 at 2k/3k/4k/5.5k, alpha masks at
+#              2.5k/4k/6k/11k/16k/21k, 30k steps); TensoRF flower.txt (relu density, no PE, TV 1e-2 / 1e-3)
+EXPECTED = {
+    "dnerf": (("hexplane", "darenerf", "darenerf-s"), {
+        "max_steps": 25000, "batch_size": 4096,
+        "density_components": (24, 24, 24), "app_components": (48, 48, 48),
+        "init_voxels": 32**3, "final_voxels": 200**3, "upsample_steps": (3000, 6000, 9000),
+        "time_init": 16, "time_final": 24,
+        "occupancy_steps": (4000, 8000, 10000), "occupancy_threshold": 1e-3, "shrink_box": False,
+        "tv_spatial": 1e-4, "tv_temporal": 1e-4, "tv_time_axis_ratio": 2.0,
+        "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": False,
+        "density_activation": "softplus", "feature_pe": 2, "view_pe": 2, "mask_weight": 1e-11, "sampler": None,
+    }),
+    "plenoptic": (("hexplane", "darenerf", "darenerf-s"), {
+        "max_steps": 100000, "batch_size": 4096,
+        "density_components": (24, 24, 24), "app_components": (48, 48, 48),
+        "init_voxels": 64**3, "final_voxels": 512**3, "upsample_steps": (20000, 40000, 70000),
+        "time_init": 31, "time_final": 300,
+        "occupancy_steps": (30000, 50000, 80000), "occupancy_threshold": 1e-3, "shrink_box": False,
+        "tv_spatial": 1e-5, "tv_temporal": 2e-5, "tv_time_axis_ratio": 2.0,
+        "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": False,
+        "density_activation": "relu", "feature_pe": 0, "view_pe": 0, "mask_weight": 1e-11,
+        "sampler": {"stage_fractions": (0.1, 0.5, 0.4), "isg_gamma_stage1": 0.02, "isg_gamma_stage2": 0.02,
+                    "ist_alpha": 0.2, "keyframe_every": 30},
+    }),
+    "blender": (("tensorf", "darenerf", "darenerf-s"), {
+        "max_steps": 30000, "batch_size": 4096,
+        "density_components": (16, 16, 16), "app_components": (48, 48, 48),
+        "init_voxels": 128**3, "final_voxels": 300**3, "upsample_steps": (2000, 3000, 4000, 5500, 7000),
+        "occupancy_steps": (2000, 4000, 6000, 11000, 16000, 26000), "occupancy_threshold": 1e-4,
+        "shrink_box": True, "tv_spatial": 0.0, "tv_temporal": 0.0, "l1_density": 8e-5,
+        "l1_density_after_occupancy": 4e-5,
+        "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": True,
+        "density_activation": "softplus", "feature_pe": 2, "view_pe": 2, "mask_weight": 2.5e-11, "sampler": None,
+    }),
+    "llff": (("tensorf", "darenerf", "darenerf-s"), {
+        "max_steps": 30000, "batch_size": 4096,
+        "density_components": (16, 4, 4), "app_components": (48, 12, 12),
+        "init_voxels": 128**3, "final_voxels": 640**3, "upsample_steps": (2000, 3000, 4000, 5500),
+        "occupancy_steps": (2500, 4000, 6000, 11000, 16000, 21000), "occupancy_threshold": 1e-4,
+        "shrink_box": False, "tv_spatial": 1e-2, "tv_temporal": 1e-3, "tv_time_axis_ratio": 1.0,
+        "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": True,
+        "density_activation": "relu", "feature_pe": 0, "view_pe": 0, "mask_weight": 2.5e-11, "sampler": None,
+    }),
+}
+
+CASES = [(family, method) for family, (methods, _) in EXPECTED.items() for method in methods]
+
+
+def _actual(cfg) -> dict:
+    m, f = cfg.model, cfg.model.field
+    s = cfg.datamanager.sampler
+    planes = f.planes
+    return {
+        "max_steps": cfg.max_steps, "batch_size": cfg.datamanager.batch_size,
+        "density_components": f.density_components, "app_components": f.app_components,
+        "init_voxels": m.grid.init_voxels, "final_voxels": m.grid.final_voxels,
+        "upsample_steps": m.grid.upsample_steps, "time_init": m.grid.time_init, "time_final": m.grid.time_final,
+        "occupancy_steps": m.occupancy.update_steps, "occupancy_threshold": m.occupancy.threshold,
+        "shrink_box": m.occupancy.shrink_box,
+        "tv_spatial": f.tv_spatial, "tv_temporal": f.tv_temporal, "tv_time_axis_ratio": f.tv_time_axis_ratio,
+        "l1_density": f.l1_density, "l1_density_after_occupancy": f.l1_density_after_occupancy,
+        "lr_grid": cfg.optim.lr_grid, "lr_net": cfg.optim.lr_net, "betas": cfg.optim.betas,
+        "lr_decay_ratio": cfg.optim.lr_decay_ratio, "reset_on_upsample": cfg.optim.reset_on_upsample,
+        "density_activation": f.density_activation, "feature_pe": f.mlp.feature_pe, "view_pe": f.mlp.view_pe,
+        "mask_weight": planes.mask_weight if isinstance(planes, DarePlaneConfig) else None,
+        "sampler": ({k: getattr(s, k) for k in ("stage_fractions", "isg_gamma_stage1", "isg_gamma_stage2",
+                                                "ist_alpha", "keyframe_every")}
+                    if isinstance(s, HierarchicalSamplerConfig) else None),
+    }
+
+
+@pytest.mark.parametrize(("family", "method"), CASES)
+def test_paper_preset_values_follow_supplementary_e(family, method):
+    cfg = registry.method(method).make_config("paper", _scene(family))
+    expected = dict(EXPECTED[family][1])
+    if method in ("hexplane", "tensorf"):
+        expected["mask_weight"] = None  # the baselines have dense planes
+    actual = _actual(cfg)
+    wrong = {k: (actual[k], v) for k, v in expected.items() if actual[k] != v}
+    assert not wrong, f"{method} paper preset on {family}: (actual, expected) {wrong}"
+
+
+@pytest.mark.parametrize(("family", "method"), CASES)
+def test_paper_preset_planes_and_masks(family, method):
+    """The DaRe planes of the paper presets: level 1, near_sym_a (supplementary D.2); masks only for DaReNeRF-S."""
+    planes = registry.method(method).make_config("paper", _scene(family)).model.field.planes
+    if method in ("hexplane", "tensorf"):
+        assert isinstance(planes, DensePlaneConfig)
+        return
+    assert isinstance(planes, DarePlaneConfig)
+    assert (planes.levels, planes.biort) == (1, "near_sym_a")
+    assert planes.masks == (method == "darenerf-s")
+
+
+def test_the_expected_table_itself_is_sensitive():
+    """Guard against a comparison that cannot fail: one changed value is reported."""
+    cfg = registry.method("hexplane").make_config("paper", _scene("dnerf"))
+    cfg.model.grid = dataclasses.replace(cfg.model.grid, upsample_steps=(3000, 6000, 9001))
+    actual = _actual(cfg)
+    assert actual["upsample_steps"] != EXPECTED["dnerf"][1]["upsample_steps"]
