@@ -23,20 +23,26 @@ def _format_warning(message, category, filename, lineno, line=None):  # noqa: AN
 @contextlib.contextmanager
 def cli_errors(prog: str) -> Iterator[None]:
     """Turn user errors into ``prog: error: <one line>`` and an exit status (2; 3 for divergence)."""
+    from darenerf_plugin.engine.distributed import RankLost, is_main_process
     from darenerf_plugin.engine.trainer import Interrupted
     from darenerf_plugin.errors import TrainingDiverged
 
     warnings.formatwarning = _format_warning
+    # under torchrun every rank raises the same error: rank 0 prints it (a lost rank is reported by whoever saw it)
+    say = is_main_process()
     try:
         yield
     except UserError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        if say and not getattr(exc, "quiet", False):
+            print(f"{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(exc.exit_code) from None
-    except TrainingDiverged as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+    except (TrainingDiverged, RankLost) as exc:
+        if say or isinstance(exc, RankLost):
+            print(f"{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(exc.exit_code) from None
     except Interrupted as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
+        if say:
+            print(f"{prog}: {exc}", file=sys.stderr)
         raise SystemExit(exc.exit_code) from None
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)

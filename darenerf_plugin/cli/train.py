@@ -78,8 +78,11 @@ def main(argv: list[str] | None = None) -> None:
     cfg = build_config(argv[0], argv[1:])
     from darenerf_plugin.engine.trainer import Trainer
 
+    from darenerf_plugin.engine.distributed import is_main_process
+
     run = Trainer(cfg).train()
-    print(f"[darenerf] finished {cfg.max_steps} steps: {run}")
+    if is_main_process():
+        print(f"[darenerf] finished {cfg.max_steps} steps: {run}")
 
 
 def entrypoint(argv: list[str] | None = None) -> None:

@@ -216,11 +216,12 @@ class DataManager:
             rgb = rgb * a + (bg if bg is not None else torch.zeros_like(rgb)) * (1 - a)
         return rgb
 
-    def next_batch(self, step: int) -> RayBatch:
-        """A training batch for ``step``."""
+    def next_batch(self, step: int, n: int | None = None) -> RayBatch:
+        """A training batch of ``n`` rays (default ``batch_size``; under torchrun each rank draws its share) for
+        ``step``."""
         if self.sampler is None:
             raise RuntimeError("this datamanager was built for evaluation (training=False)")
-        flat = self.sampler.sample(self.config.batch_size, step, self.generator)
+        flat = self.sampler.sample(self.config.batch_size if n is None else n, step, self.generator)
         h, w = self.train.images.hw
         img, rem = flat // (h * w), flat % (h * w)
         rows, cols = rem // w, rem % w

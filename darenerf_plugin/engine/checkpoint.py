@@ -36,6 +36,12 @@ def list_checkpoints(run: Path) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
+def checkpoint_step(path: Path) -> int | None:
+    """The step in a checkpoint's file name."""
+    m = _NAME.match(Path(path).name)
+    return int(m.group(1)) if m else None
+
+
 def latest_checkpoint(run: Path) -> Path | None:
     ckpts = list_checkpoints(run)
     return ckpts[-1] if ckpts else None

@@ -102,3 +102,23 @@ class RunLogger:
         self.events.close()
         if self._tb is not None:
             self._tb.close()
+
+
+class NullLogger:
+    """The logger of a non-zero rank under torchrun: rank 0 alone writes the run's logs."""
+
+    def components(self, components: list, config: Any) -> None:
+        pass
+
+    def event(self, step: int, text: str) -> None:
+        pass
+
+    def scalars(self, step: int, seconds: float, values: dict[str, Any]) -> None:
+        pass
+
+    @contextlib.contextmanager
+    def progress(self, total: int, start: int) -> Iterator[_Bar]:
+        yield _Bar(None, None, total)
+
+    def close(self) -> None:
+        pass

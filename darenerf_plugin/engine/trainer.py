@@ -14,9 +14,10 @@ from typing import Any, Callable, Iterator
 import torch
 
 from darenerf_plugin.engine import checkpoint as ckpt
-from darenerf_plugin.engine.logging import RunLogger
+from darenerf_plugin.engine import distributed as ddp
+from darenerf_plugin.engine.logging import NullLogger, RunLogger
 from darenerf_plugin.engine.optim import build_optimizer, lr_scale, set_lr
-from darenerf_plugin.engine.pipeline import Pipeline, resolve_device
+from darenerf_plugin.engine.pipeline import Pipeline
 from darenerf_plugin.engine.run_dir import prepare_run_dir
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError, TrainingDiverged
@@ -54,20 +55,31 @@ class Trainer:
         self.config = config
         self.quiet = quiet
         self.on_step = on_step
-        self.device = resolve_device(config.device)
+        # torchrun: join the process group (rank, world size and the device of this rank)
+        self.dist, self.device = ddp.setup(config.device)
         if config.train_chunk < -1:
             raise ConfigError(f"--train-chunk must be -1 (automatic), 0 (whole batch) or a ray count, "
                               f"got {config.train_chunk}")
         if config.threads > 0:
             torch.set_num_threads(config.threads)
+        world = self.dist.world_size
+        if config.datamanager.batch_size % world:
+            raise ConfigError(f"--datamanager.batch-size {config.datamanager.batch_size} must be divisible by the "
+                              f"{world} processes (each draws an equal share of the batch)")
+        # rays each rank draws per step: the batch is the global one, split evenly, so a config means the same run
+        # whatever the number of processes
+        self.rank_batch = config.datamanager.batch_size // world
         torch.manual_seed(config.seed)  # plane initialisation draws from the global generator
-        self.pipeline = Pipeline(config, self.device, training=True)
+        # rank 0 first: it writes shared caches (importance weights) once and reports a bad input once
+        self.pipeline = ddp.main_first(self.dist, lambda: Pipeline(config, self.device, training=True))
         self.model = self.pipeline.model
         self.datamanager = self.pipeline.datamanager
         self.datamanager.seed(config.seed + 1)
         self.jitter = torch.Generator(device=self.device).manual_seed(config.seed + 2)
         self.model.set_generator(self.jitter)  # type: ignore[attr-defined]
-        self.run_dir = prepare_run_dir(config)
+        ddp.broadcast_parameters(self.dist, self.model)
+        # rank 0 alone owns the run folder; the others learn its path (the default one holds a timestamp)
+        self.run_dir = ddp.main_first(self.dist, lambda: prepare_run_dir(config), share=True)
         self.optimizer = build_optimizer(config.optim, self.model.param_groups())
         self.step = 0
         self.train_seconds = 0.0
@@ -75,8 +87,14 @@ class Trainer:
         self.nonfinite_total = 0
         self.nonfinite_run = 0
         self.last_checkpoint: Path | None = None
-        self.logger = RunLogger(self.run_dir, quiet=quiet)
+        self.stop_requested: list[int] = []  # signals received (filled while train() runs)
+        self._events_this_step = False
+        self._stop_agreed: list[int] = []  # under torchrun: the signal every rank agreed to stop on
+        self.logger = RunLogger(self.run_dir, quiet=quiet) if self.dist.is_main else NullLogger()
         self.logger.components(self.pipeline.components, config)
+        if self.dist.enabled:
+            self.logger.event(0, f"data parallel: {world} processes ({self.dist.backend}), {self.rank_batch} rays "
+                                 f"each per step")
         if config.resume:
             self._restore()
 
@@ -89,31 +107,49 @@ class Trainer:
                     "jitter": self.jitter.get_state()},
             "trainer": {"train_seconds": self.train_seconds, "reset_step": self.reset_step,
                         "nonfinite_total": self.nonfinite_total, "method": self.config.method_name,
+                        "world_size": self.dist.world_size,
                         # the ray space the planes were trained in: evaluation must use the same one even if the
                         # automatic choice (datamanager.plan_rays) changes between versions
                         "ndc": self.datamanager.plan.ndc},
         }
 
-    def save(self) -> Path:
+    def save(self, any_rank: bool = False) -> Path | None:
+        """Write a checkpoint of the current step (rank 0 only, unless ``any_rank``: every rank holds the same
+        model, so a surviving rank can write it when rank 0 is gone)."""
+        if not (self.dist.is_main or any_rank):
+            return None
         t0 = time.perf_counter()
         self.last_checkpoint = ckpt.save_checkpoint(self.run_dir, self.step, self._payload(),
                                                     self.config.keep_checkpoints)
         self.logger.event(self.step, f"checkpoint {self.last_checkpoint.name} ({time.perf_counter() - t0:.2f} s)")
         return self.last_checkpoint
 
-    def _restore(self) -> None:
+    def _load_latest(self) -> tuple[Path | None, dict[str, Any] | None]:
         path = ckpt.latest_checkpoint(self.run_dir)
         if path is None:
+            return None, None
+        # under torchrun rank 0 reads the file and sends it to the others (on CPU: no shared filesystem needed)
+        return path, ckpt.load_checkpoint(path, map_location="cpu" if self.dist.enabled else self.device)
+
+    def _restore(self) -> None:
+        path, data = ddp.main_first(self.dist, self._load_latest, share=True)
+        if path is None or data is None:
             self.logger.event(0, "--resume: no checkpoint yet, starting from step 0")
             return
-        data = ckpt.load_checkpoint(path, map_location=self.device)
         ckpt.load_model_state(self.model, data["model"])
+        self.model.to(self.device)
         self.optimizer = build_optimizer(self.config.optim, self.model.param_groups())
         self.optimizer.load_state_dict(data["optimizer"])
         torch.set_rng_state(data["rng"]["torch"].cpu())
+        # under torchrun the data and jitter streams are seeded per rank and step (distributed.stream_seed)
         self.datamanager.generator.set_state(data["rng"]["data"].cpu())
         self.jitter.set_state(data["rng"]["jitter"].cpu())
         self.step = int(data["step"])
+        saved_world = int(data["trainer"].get("world_size", 1))
+        if saved_world != self.dist.world_size:
+            self.logger.event(self.step, f"resumed a run trained on {saved_world} process(es) on "
+                                         f"{self.dist.world_size}: the global batch stays "
+                                         f"{self.config.datamanager.batch_size} rays; the ray streams differ")
         tr = data["trainer"]
         trained_ndc = tr.get("ndc")
         if trained_ndc is None and self.config.datamanager.ndc == "auto":
@@ -138,10 +174,17 @@ class Trainer:
         norms = torch._foreach_norm(grads)
         return bool(torch.isfinite(torch.stack(norms)).all())
 
+    def _seed_rank_streams(self) -> None:
+        """Under torchrun: this rank's ray draws and jitter at this step (see distributed.stream_seed)."""
+        r, s, seed = self.dist.rank, self.step, self.config.seed
+        self.datamanager.generator.manual_seed(ddp.stream_seed(seed, ddp.DATA_STREAM, r, s))
+        self.jitter.manual_seed(ddp.stream_seed(seed, ddp.JITTER_STREAM, r, s))
+
     def train_step(self) -> dict[str, float] | None:
         """One optimisation step; returns its scalars, or None if it was skipped as non-finite."""
         cfg = self.config
         events = self.model.before_step(self.step)
+        self._events_this_step = bool(events)
         if "params" in events:
             self.optimizer = build_optimizer(cfg.optim, self.model.param_groups())
             self.reset_step = self.step
@@ -150,9 +193,22 @@ class Trainer:
                 self.logger.event(self.step, e)
         scale = lr_scale(cfg.optim, self.step, cfg.max_steps, self.reset_step)
         set_lr(self.optimizer, scale)
-        batch = self.datamanager.next_batch(self.step)
+        if self.dist.enabled:
+            self._seed_rank_streams()
+        batch = self.datamanager.next_batch(self.step, self.rank_batch)
         self.optimizer.zero_grad(set_to_none=True)
         losses, num_samples, ok = self._forward_backward(batch, scale)
+        if self.dist.enabled:
+            # average the gradients over the ranks; agree on skipping (non-finite anywhere) and on stopping
+            params = [p for g in self.optimizer.param_groups for p in g["params"]]
+            mse_local = float(losses["mse"].detach()) if "mse" in losses else float("nan")
+            agreed = ddp.sync_step(self.dist, params, ok, bool(self.stop_requested), mse_local, num_samples)
+            ok, num_samples = agreed.ok, agreed.samples
+            if agreed.stop:  # some rank got SIGINT / SIGTERM: every rank stops after this same step
+                if not self._stop_agreed:
+                    self._stop_agreed.append(self.stop_requested[0] if self.stop_requested else signal.SIGTERM)
+            if "mse" in losses:  # the plane regularisers are the same on every rank; the photometric loss is not
+                losses["mse"] = torch.tensor(agreed.mse, device=losses["mse"].device)
         loss = sum(losses.values())
         if ok:
             ok = self._grads_finite()
@@ -246,12 +302,51 @@ class Trainer:
 
     def train(self) -> Path:
         """Train to ``max_steps``; returns the run folder."""
+        try:
+            # the signal handlers stay in place while a lost rank is reported: torchrun sends SIGTERM to the
+            # survivors right away, and the checkpoint must be written first
+            with _signals() as stop:
+                try:
+                    return self._train(stop)
+                except ddp.RankLost as exc:
+                    raise self._rank_lost(exc) from None
+        finally:
+            ddp.shutdown(self.dist)
+
+    def _rank_lost(self, exc: ddp.RankLost) -> ddp.RankLost:
+        """Another process stopped mid-step: write the last completed step (the parameters are those after it; a
+        step that ran schedule events is not written, the previous checkpoint covers it) and say how to go on."""
+        path = None
+        if not self._events_this_step:
+            try:
+                path = self.save(any_rank=True)
+            except OSError:
+                path = None
+        path = path or self.last_checkpoint or ckpt.latest_checkpoint(self.run_dir)
+        where = f"checkpoint {path.name} holds step {ckpt.checkpoint_step(path)}" if path else "no checkpoint yet"
+        return ddp.RankLost(f"rank {self.dist.rank}: another process of the run stopped during step {self.step} "
+                            f"({exc}); {where}; run the same torchrun command with --resume to continue")
+
+    def _check_ranks_agree(self) -> None:
+        """Under torchrun: prove every rank holds the same model before rank 0 writes it (a divergence would mean
+        a schedule event or update that was not the same everywhere)."""
+        if not self.dist.enabled:
+            return
+        digests = ddp.gather_objects(self.dist, ddp.parameter_digest(list(self.model.parameters())))
+        if len(set(digests)) > 1:
+            raise RuntimeError(f"step {self.step}: the ranks hold different parameters (digests {digests})")
+
+    def _train(self, stop: list[int]) -> Path:
         cfg = self.config
-        with _signals() as stop, self.logger.progress(cfg.max_steps, self.step) as bar:
+        with self.logger.progress(cfg.max_steps, self.step) as bar:
+            self.stop_requested = stop
+            # under torchrun a rank acts on a signal only once every rank knows of it (agreed in train_step's
+            # all-reduce), so all stop after the same step and rank 0's checkpoint holds it
+            agreed = self._stop_agreed if self.dist.enabled else stop
             while self.step < cfg.max_steps:
-                if stop:
+                if agreed:
                     path = self.save()
-                    raise Interrupted(stop[0], path)
+                    raise Interrupted(agreed[0], path)
                 t0 = time.perf_counter()
                 scalars = self.train_step()
                 if self.device.type == "cuda":
@@ -264,17 +359,21 @@ class Trainer:
                     bar.update(self.step, scalars)
                     if self.step % cfg.log_every == 0 or self.step == cfg.max_steps:
                         extra = {}
-                        if cfg.eval_every and self.step % cfg.eval_every == 0 and self.step != cfg.max_steps:
+                        if (cfg.eval_every and self.step % cfg.eval_every == 0 and self.step != cfg.max_steps
+                                and self.dist.is_main):
                             extra["test_psnr"] = self.evaluate_psnr(cfg.eval_images)
                         self.logger.scalars(self.step, self.train_seconds, {**scalars, **self.model.stats(), **extra})
                 if self.on_step is not None:
                     self.on_step(self, self.step)
                 # no periodic checkpoint during a run of non-finite steps: the last good one stays the newest
                 if self.step % cfg.checkpoint_every == 0 and self.step != cfg.max_steps and self.nonfinite_run == 0:
+                    self._check_ranks_agree()
                     self.save()
+        self._check_ranks_agree()
         self.save()
-        final = self.evaluate_psnr(cfg.eval_images)
-        self.logger.scalars(self.step, self.train_seconds, {"test_psnr": final, "final": 1.0})
+        if self.dist.is_main:
+            final = self.evaluate_psnr(cfg.eval_images)
+            self.logger.scalars(self.step, self.train_seconds, {"test_psnr": final, "final": 1.0})
         self.logger.close()
         return self.run_dir
 
