@@ -126,6 +126,9 @@ def hexplane_config(preset: str, scene: SceneInfo) -> TrainConfig:
     if family == "plenoptic":
         # HexPlane nv3d.yaml components and activation; DaReNeRF's schedule (supplementary E.1): 64^3 -> 512^3 at
         # 20k/40k/70k, emptiness at 30k/50k/80k, 100k steps, TV 1e-5 spatial / 2e-5 spatio-temporal
+        # tv_time_axis_ratio stays HexPlane's 2 (TV_t_s_ratio): the time-axis differences of the spatio-temporal
+        # planes count twice on top of the supplementary's 2e-5. The supplementary does not say whether DaReNeRF
+        # kept HexPlane's ratio; --model.field.tv-time-axis-ratio 1 gives the literal reading.
         field = PlaneFieldConfig(density_components=(24, 24, 24), app_components=(48, 48, 48),
                                  density_activation="relu", tv_spatial=1e-5, tv_temporal=2e-5,
                                  mlp=ColorMLPConfig(feature_pe=0, view_pe=0))

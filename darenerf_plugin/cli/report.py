@@ -65,7 +65,10 @@ class ReportArgs:
     max_steps: int | None = None
     """Override the preset's max_steps (a variant stops at max_steps or its largest budget, first reached)."""
     seed: int = 42
-    """Seed of every variant."""
+    """Seed of every variant (when --seeds is not given)."""
+    seeds: tuple[int, ...] = ()
+    """Train every variant once per seed (e.g. --seeds 0 1 2): report.md then adds PSNR mean +- std over seeds
+    and the difference to the baseline paired by seed, with its spread."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Device of every variant."""
     threads: int = 0
@@ -112,6 +115,14 @@ def settings_from(args: ReportArgs, train_args: list[str]):
                           checkpoint_at_evals=args.checkpoint_at_evals)
 
 
+def modes_baseline(ctx) -> str | None:
+    """The scene's baseline method (paired differences over seeds are taken against it), None if there is none."""
+    try:
+        return ctx.baseline()
+    except ConfigError:
+        return None
+
+
 def main(argv: list[str] | None = None) -> dict | None:
     argv = list(sys.argv[1:] if argv is None else argv)
     train_args: list[str] = []
@@ -125,6 +136,7 @@ def main(argv: list[str] | None = None) -> dict | None:
     from darenerf_plugin.report.modes import MODES, ModeContext, build_variants, parse_values, scene_info
     from darenerf_plugin.report.render import render_report
     from darenerf_plugin.report.runner import run_report
+    from darenerf_plugin.report.seeds import with_seeds
 
     if args.output is None:
         raise ConfigError("--output DIR is required (the report folder)")
@@ -143,7 +155,7 @@ def main(argv: list[str] | None = None) -> dict | None:
     scene = scene_info(data, args.format)
     ctx = ModeContext(scene=scene, preset=args.preset, methods=args.methods,
                       values=parse_values(args.mode, args.values))
-    variants = build_variants(args.mode, ctx)
+    variants = with_seeds(build_variants(args.mode, ctx), tuple(args.seeds))
     mode = MODES[args.mode]
     if not args.quiet:
         print(f"[report] {mode.title}: {len(variants)} variant(s) on {data.name} ({scene.kind}): "
@@ -154,7 +166,8 @@ def main(argv: list[str] | None = None) -> dict | None:
                   f"other overhead per variant: <= {total * (1 + settings.max_overhead):.0f} s plus start-up "
                   f"(finished variants in {args.output} are reused)", file=sys.stderr)
     report = run_report(args.mode, f"{mode.title} on {data.name}", mode.summary_columns, data, Path(args.output),
-                        variants, settings, rerun=tuple(args.rerun), quiet=args.quiet)
+                        variants, settings, rerun=tuple(args.rerun), quiet=args.quiet,
+                        baseline=modes_baseline(ctx))
     out = Path(args.output).expanduser().resolve()
     print(f"[report] {out / 'report.md'} ({report['wall_seconds']:.0f} s)")
     return report

@@ -15,6 +15,11 @@ What is stored (following MWN's ``compress.py``, method-spec 3.2; paper tables S
   V^RF (``app_basis``), the density weights, the dense lines of static scenes (1-D, tiny, unmasked in
   DaReNeRF), and the small buffers the model needs to render (``aabb``, ``reso``, ``time_reso``, counters).
 
+Quantisation is post-training: the model trains in fp32 and is quantised when the file is written, so the file's
+PSNR can be below the trained model's (``darenerf-eval`` measures both). The paper's "8-bit*" rows do not say
+whether they used quantisation-aware training (method-spec, open question 7); training with the quantiser in the
+loop is not implemented.
+
 Mask logits are not stored: they are rebuilt as +1 (kept) / -1 (pruned), which the straight-through mask turns
 back into the same hard mask, and pruned coefficients are rebuilt as 0.
 

@@ -101,6 +101,19 @@ class SetTrainFraction:
         return f"datamanager.train_fraction = {self.fraction:g}"
 
 
+@dataclasses.dataclass(frozen=True)
+class SetSeed:
+    """``seed = seed``: one of several seeds of the same variant (mean, spread and paired differences over seeds)."""
+
+    seed: int
+
+    def apply(self, cfg: TrainConfig) -> None:
+        cfg.seed = int(self.seed)
+
+    def describe(self) -> str:
+        return f"seed = {self.seed}"
+
+
 def as_dict(edit: Any) -> dict[str, Any]:
     """``{"edit": class name, **fields, "describe": text}`` for the report JSON."""
     return {"edit": type(edit).__name__, **dataclasses.asdict(edit), "describe": edit.describe()}

@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 from typing import Any, Callable
 
+from darenerf_plugin.report import seeds
 from darenerf_plugin.utils.io import atomic_write, atomic_write_text
 
 MD_FILE = "report.md"
@@ -225,6 +226,8 @@ def render_markdown(report: dict[str, Any]) -> str:
     if comp_errors:
         lines += ["", "Compressed size unavailable: " + "; ".join(comp_errors)]
     lines.append("")
+
+    lines += seeds.markdown(seeds.seed_summary(report, report.get("baseline")))
 
     # time accounting
     lines += ["## Time accounting", ""]

@@ -133,9 +133,9 @@ def variant_config(variant: Variant, data: Path, settings: ReportSettings, run_d
     if settings.data_format:
         argv += ["--format", settings.data_format]
     cfg = build_config(variant.method, argv + list(settings.train_args))
+    cfg.seed = settings.seed  # before the edits: a variant of a multi-seed report sets its own (SetSeed)
     apply_all(cfg, variant.edits)
     cfg.output_dir = Path(run_dir)
-    cfg.seed = settings.seed
     cfg.device = settings.device  # type: ignore[assignment]
     cfg.threads = settings.threads
     cfg.eval_every = 0
@@ -486,8 +486,9 @@ def new_entry(variant: Variant, fp: dict[str, Any], run_rel: str, cfg: TrainConf
 
 def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Path, output: Path,
                variants: list[Variant], settings: ReportSettings, rerun: tuple[str, ...] = (),
-               quiet: bool = False, render: bool = True) -> dict[str, Any]:
-    """Train and evaluate every variant (skipping finished ones), writing report.json (+ md / png)."""
+               quiet: bool = False, render: bool = True, baseline: str | None = None) -> dict[str, Any]:
+    """Train and evaluate every variant (skipping finished ones), writing report.json (+ md / png). ``baseline``
+    (the scene's baseline method) is recorded for the paired differences over seeds."""
     from darenerf_plugin.report.modes import scene_info
     from darenerf_plugin.report.render import render_report
 
@@ -526,6 +527,7 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
         plans.append((v, cfg, fp, run_dir, run_rel, entry, wanted))
     header = {
         "format": "darenerf-report/1", "mode": mode, "title": title, "summary_columns": list(summary_columns),
+        "baseline": baseline,
         "scene": {"data": str(data), "name": data.name, "family": scene.family, "kind": scene.kind,
                   "image_hw": list(scene.image_hw), "num_train_images": scene.num_train_images},
         "settings": {**dataclasses.asdict(settings), "lpips_nets": list(nets), "lpips_unavailable": missing},
