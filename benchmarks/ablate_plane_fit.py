@@ -34,6 +34,7 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchlib  # noqa: E402
 
+from darenerf_plugin.kernels.regularizers import total_variation  # noqa: E402
 from darenerf_plugin.planes.dare import DarePlaneConfig  # noqa: E402
 from darenerf_plugin.planes.dense import DensePlaneConfig  # noqa: E402
 
@@ -61,7 +62,7 @@ def sample(img: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
 
 
 def fit(kind: str, target: torch.Tensor, plane: int, lr: float, steps: int, batch: int, seed: int,
-        observed: torch.Tensor | None, evals: list[int], lr_low: float | None) -> dict[str, float]:
+        observed: torch.Tensor | None, evals: list[int], lr_low: float | None, tv: float = 0.0) -> dict[str, float]:
     g = torch.Generator().manual_seed(seed)
     init = 0.1 * torch.randn(1, target.shape[1], plane, plane, generator=g)
     cfg = DensePlaneConfig() if kind == "dense" else DarePlaneConfig()
@@ -83,8 +84,10 @@ def fit(kind: str, target: torch.Tensor, plane: int, lr: float, steps: int, batc
             pts = torch.rand(batch, 2, generator=g) * 2 - 1
         else:
             pts = observed[torch.randint(len(observed), (batch,), generator=g)]
-        pred = sample(planes.decode()[0], pts)
-        loss = F.mse_loss(pred, sample(target, pts))
+        plane_now = planes.decode()[0]
+        loss = F.mse_loss(sample(plane_now, pts), sample(target, pts))
+        if tv > 0:  # HexPlane's TV on the decoded plane, decayed with the learning rate as HexPlane does
+            loss = loss + tv * 0.1 ** (step / steps) * total_variation(plane_now)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -106,6 +109,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--observed", type=float, default=0.1, help="sparse regime: fraction of pixel positions seen")
     ap.add_argument("--regimes", nargs="+", default=["dense", "sparse"], choices=["dense", "sparse"])
+    ap.add_argument("--tv", type=float, nargs="+", default=[0.0], help="TV weights on the decoded plane")
     ap.add_argument("--lowpass-lr-ratio", type=float, nargs="*", default=[],
                     help="also run DaRe with the lowpass at lr x RATIO (highpass at lr)")
     benchlib.add_common_args(ap, repeats=1)
@@ -124,12 +128,13 @@ def main() -> None:
             idx = torch.randperm(n, generator=g)[: int(args.observed * n)]
             axis = torch.linspace(-1, 1, args.size)
             observed = torch.stack([axis[idx % args.size], axis[idx // args.size]], -1)
-        for kind, ratio in variants:
+        for (kind, ratio), tv in [(v, tv) for v in variants for tv in args.tv]:
             for lr in args.lrs:
                 for seed in args.seeds:
                     r = fit(kind, target, args.plane, lr, args.steps, args.batch, seed, observed, evals,
-                            None if ratio is None else lr * ratio)
+                            None if ratio is None else lr * ratio, tv)
                     name = kind if ratio is None else f"dare (lowpass lr x{ratio:g})"
+                    name += f" tv={tv:g}" if len(args.tv) > 1 or tv else ""
                     results.append({"regime": regime, "variant": name, "lr": lr, "seed": seed, "psnr": r})
                     print(f"{regime:6s} {name:24s} lr {lr:<7g} seed {seed}: "
                           + " ".join(f"@{k} {v:.2f}" for k, v in r.items()), flush=True)
