@@ -108,7 +108,7 @@ def worker(a: argparse.Namespace) -> None:
             losses = model.losses(out, batch, 1.0)
             sum(losses.values()).backward()
             if kind == "allreduce":
-                ddp.sync_step(tr.dist, params, True, False, float(losses["mse"].detach()), 0.0)
+                ddp.sync_step(tr.dist, params, True, False, [float(losses["mse"].detach())], 0.0)
             tr.optimizer.step()
             return time.perf_counter() - t0
 

@@ -3,7 +3,7 @@ forward+backward, with a check that they agree.
 
 The case is the field's: K planes (1, C, H_k, W_k) sampled at the same P points, plane k reading two columns of
 the (P, 4) normalised (x, y, z, t) points (XY, XZ, YZ, then (t, z), (t, y), (t, x) as HexPlane's partners).
-Default: environment.md section 4 -- C = 48, three 200x200 and three 150x200 planes, 4096 rays x 64 samples =
+Default: a D-NeRF field at the paper's scale -- C = 48, three 200x200 and three 150x200 planes, 4096 rays x 64 samples =
 262144 points. ``grid_sample`` is :func:`sample_plane_reference` per plane (what HexPlane / TensoRF call);
 ``native`` and ``embedding_bag`` are :func:`sample_planes_at` with that backend (all K planes in one call).
 

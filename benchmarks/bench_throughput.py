@@ -76,7 +76,7 @@ _RUNS = [0]
 
 
 def build_trainer(method: str, data: Path, case: Case, args: argparse.Namespace, tmp: Path) -> Any:
-    from darenerf_plugin.cli.train import build_config
+    from darenerf_plugin.launch import build_config
     from darenerf_plugin.engine.trainer import Trainer
 
     cfg = build_config(method, ["--data", str(data), "--preset", "quick", *args.train_args])
@@ -417,7 +417,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = ap.parse_args(argv)
     device = benchlib.setup(args)
 
-    from darenerf_plugin.report.modes import baseline_for, scene_info
+    from darenerf_plugin.launch import scene_info
+    from darenerf_plugin.report.modes import baseline_for
 
     data = args.data.expanduser().resolve()
     scene = scene_info(data)

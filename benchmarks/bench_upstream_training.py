@@ -1,6 +1,6 @@
 """Benchmark: training throughput at the upstream configuration, measured by real training runs.
 
-The upstream figures we compare with (issue 2) are ten minutes of the official code on this 2-core machine:
+The upstream figures we compare with are ten minutes of the official code on this 2-core machine:
 TensoRF (lego config) on toys, 261 iterations at batch 4096 (1,780 rays/s) and 1,482 at batch 1024 (2,530 rays/s);
 HexPlane (D-NeRF slim config) on twister, 294 iterations at batch 4096 (2,010 rays/s) and 1,893 at batch 1024
 (3,230 rays/s). In those ten minutes neither reaches its first upsampling (TensoRF at step 2000, HexPlane at 3000)
@@ -36,7 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 DATA = {"tensorf": SHARED / "blender_static" / "toys", "hexplane": SHARED / "dnerf" / "twister"}
 FALLBACK = {"hexplane": REPO / "scenes" / "twister"}
-# upstream rays/s on this machine (10 minutes of the official code; issue 2)
+# upstream rays/s on this machine (10 minutes of the official code)
 UPSTREAM_ITERS = {("tensorf", 4096): 261, ("tensorf", 1024): 1482, ("hexplane", 4096): 294, ("hexplane", 1024): 1893}
 UPSTREAM = {k: n * k[1] / 600 for k, n in UPSTREAM_ITERS.items()}
 

@@ -42,3 +42,9 @@ class TrainingDiverged(Exception):
     """Training stopped after too many consecutive non-finite steps (exit status 3)."""
 
     exit_code = 3
+
+
+class NonFiniteRender(Exception):
+    """A rendered evaluation image holds NaN or infinity (exit status 3, after the evaluation JSON is written)."""
+
+    exit_code = 3

@@ -208,9 +208,3 @@ def describe(obj: Any) -> str:
     doc = (getattr(obj, "__doc__", None) or "").strip()
     return doc.splitlines()[0] if doc else ""
 
-
-def clear_cache() -> None:
-    """Forget loaded plugins (tests that install a plugin at run time call this)."""
-    _load.cache_clear()
-    _entry_points.cache_clear()
-    _WARNED.clear()

@@ -35,7 +35,7 @@ from darenerf_plugin.data import poses as P
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
-from darenerf_plugin.data.validate import check_rigid, image_header
+from darenerf_plugin.data.validate import image_header
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.utils.io import confined_path
@@ -96,48 +96,6 @@ class _Scene:
     channels: int
     resize: int  # area factor applied on load (1 when images_N/ is read)
     metadata: dict
-
-
-def _load_npy(path: Path, field: str) -> np.ndarray:
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise DataError(path, field, "file is missing") from None
-    except (ValueError, OSError, EOFError) as exc:
-        raise DataError(path, field, f"not a readable .npy array ({exc})") from None
-    if not isinstance(arr, np.ndarray):
-        raise DataError(path, field, "expected a single array (not an .npz archive)")
-    return arr
-
-
-def load_poses_bounds(path: Path, expected_rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read and validate an LLFF ``poses_bounds.npy`` (shared with the Plenoptic parser).
-
-    Args:
-        path: the file.
-        expected_rows: how many rows the folder's images / videos need (one per item, sorted).
-
-    Returns:
-        c2w (N, 3, 4) OpenGL, hwf (N, 3), bounds (N, 2), all raw (not normalised).
-    """
-    arr = _load_npy(path, "poses_bounds")
-    if arr.ndim != 2 or arr.shape[1] != 17:
-        raise DataError(path, "shape", f"expected an N x 17 array ([3x5 pose | near, far] per row), "
-                                       f"got shape {arr.shape}")
-    if not np.issubdtype(arr.dtype, np.number):
-        raise DataError(path, "dtype", f"expected numbers, got {arr.dtype}")
-    if arr.shape[0] != expected_rows:
-        what = "images" if expected_rows != 1 else "image"
-        raise DataError(path, "rows", f"has {arr.shape[0]} rows but the folder has {expected_rows} {what} "
-                                      "(one row per item, sorted by name)")
-    c2w, hwf, bounds = P.parse_poses_bounds(arr)
-    for i in range(len(arr)):
-        check_rigid(c2w[i], path, f"row {i} pose")
-        if not np.all(np.isfinite(hwf[i])) or np.any(hwf[i] <= 0):
-            raise DataError(path, f"row {i} hwf", f"H, W, focal must be positive, got {hwf[i].tolist()}")
-        if not np.all(np.isfinite(bounds[i])) or not 0 < bounds[i, 0] < bounds[i, 1]:
-            raise DataError(path, f"row {i} near/far", f"need 0 < near < far, got {bounds[i].tolist()}")
-    return c2w, hwf, bounds
 
 
 def _list_images(folder: Path) -> list[Path]:
@@ -222,7 +180,7 @@ class LLFFDataParser(DataParser):
         root = self.config.data
         path = confined_path(root, self.config.poses_bounds_file, root, "poses_bounds_file")
         files = _list_images(folder)
-        c2w, hwf, bounds = load_poses_bounds(path, len(files))
+        c2w, hwf, bounds = P.load_poses_bounds(path, len(files))
         # hwf describes the full-resolution images; fx = fy = f, principal point at the centre (NeRF / LLFF)
         h, w, f = hwf[:, 0], hwf[:, 1], hwf[:, 2]
         intr = np.stack([f, f, w / 2, h / 2, w, h], -1)

@@ -44,7 +44,6 @@ from darenerf_plugin.data import poses as P
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.video_cache import CameraFrames, VideoFrameSource, VideoInfo, default_cache_root, probe_video
-from darenerf_plugin.data_parsers.llff import load_poses_bounds
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.utils.io import confined_path
@@ -138,7 +137,7 @@ class PlenopticDataParser(DataParser):
         names = [p.stem for p in files]
         # rows belong to the videos present (before dropping any): Neural 3D Video ships them that way
         pb_path = confined_path(root, c.poses_bounds_file, root, "poses_bounds_file")
-        c2w, hwf, bounds = load_poses_bounds(pb_path, len(files))
+        c2w, hwf, bounds = P.load_poses_bounds(pb_path, len(files))
         drop = {_camera_name(n) for n in c.drop_cameras}
         test = [_camera_name(n) for n in c.test_cameras]
         for field, wanted in (("drop_cameras", drop), ("test_cameras", test)):

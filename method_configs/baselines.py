@@ -1,7 +1,7 @@
 """The baselines: TensoRF VM (static scenes) and HexPlane (dynamic scenes), with their presets.
 
 ``paper`` presets reproduce the published settings per dataset family (DaReNeRF supplementary E; TensoRF's
-lego/flower configs; HexPlane's dnerf_slim / nv3d configs, method-spec 4.2-4.3). ``quick`` presets are sized so a
+lego/flower configs; HexPlane's dnerf_slim / nv3d configs). ``quick`` presets are sized so a
 100x100 scene trains in about 10 minutes on 2 CPU cores (measured figures in BENCHMARKS.md).
 
 DaReNeRF (method_configs/darenerf.py) starts from these configs and changes only ``model.field.planes``.

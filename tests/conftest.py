@@ -13,12 +13,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
 BUNDLED_SCENE = REPO / "scenes" / "twister"
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+requires_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+"""The one marker of tests that need a GPU: ``@requires_cuda`` (from tests.conftest); skipped without one."""
 
 
 def look_at_c2w(eye: np.ndarray, target=np.zeros(3), up=np.array([0.0, 0.0, 1.0])) -> np.ndarray:

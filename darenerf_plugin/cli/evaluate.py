@@ -9,6 +9,7 @@ from typing import Literal
 import tyro
 
 from darenerf_plugin.cli.common import cli_errors, run_dir_arg
+from darenerf_plugin.errors import ConfigError
 
 PROG = "darenerf-eval"
 
@@ -26,38 +27,51 @@ class EvalArgs:
     """Where to render."""
     chunk: int = 8192
     """Rays per rendering chunk."""
-    compressed: Literal["auto", "on", "off"] = "auto"
-    """Also write the compressed model file (<run>/model.drnf, as darenerf-export) and report its size
-    (results.model_bytes_compressed), the PSNR of the model reloaded from it (results.psnr_compressed) and, for
-    masked models, results.mask_kept_fraction. auto: on for DaRe planes, off for dense planes."""
+    compressed: bool = False
+    """Also write the compressed model file (<run>/model.drnf, as darenerf-export) and evaluate the model rebuilt
+    from it: results.model_bytes_compressed, results.psnr_compressed (rendered again only where its decoded planes
+    differ) and, for masked models, results.mask_kept_fraction. Without it nothing but the JSON is written;
+    DaReNeRF-S still reports its compressed size and kept fraction (encoded in memory, not rendered)."""
 
 
 def main(args: EvalArgs) -> Path:
-    from darenerf_plugin.engine.evaluate import evaluate, write_eval
+    from darenerf_plugin.engine.evaluate import ALL_METRICS, eval_json, evaluate_images, write_eval
     from darenerf_plugin.engine.loading import load_run
-    from darenerf_plugin.export.evaluation import compressed_results, has_dare_planes
+    from darenerf_plugin.errors import NonFiniteRender
+    from darenerf_plugin.export.evaluation import compressed_results, compressed_summary, is_masked
     from darenerf_plugin.export.model_file import SUFFIX
 
     run = run_dir_arg(args.run)
     loaded = load_run(run, device=args.device)
+    dm = loaded.pipeline.datamanager
+    if dm.num_eval_images() == 0:
+        raise ConfigError(f"{loaded.config.data}: the dataset has no test images")
+    ev = evaluate_images(loaded.pipeline.model, dm, None, ALL_METRICS, chunk=args.chunk)
     extra = None
-    if args.compressed == "on" or (args.compressed == "auto" and has_dare_planes(loaded)):
-        extra = compressed_results(loaded, run / f"model{SUFFIX}", chunk=args.chunk)
-    result = evaluate(loaded, chunk=args.chunk, extra_results=extra)
+    model = loaded.pipeline.model
+    if args.compressed:
+        extra = compressed_results(loaded, run / f"model{SUFFIX}", ev, chunk=args.chunk)
+    elif is_masked(model):
+        summary = compressed_summary(model, loaded.config.method_name, loaded.step)
+        extra = {"model_bytes_compressed": summary.file_bytes, "mask_kept_fraction": summary.kept_fraction}
+    result = eval_json(loaded, ev, extra_results=extra)
     out = args.output or run / "eval.json"
     write_eval(result, out)
     r = result["results"]
     fmt = lambda v, p=3: "n/a" if v is None else f"{v:.{p}f}"  # noqa: E731
     print(f"{result['method_name']} on {result['experiment_name']} ({result['num_images']} test images, "
           f"step {result['steps']}): PSNR {fmt(r['psnr'], 2)}  SSIM {fmt(r['ssim'])}  D-SSIM {fmt(r['dssim'], 4)}  "
-          f"LPIPS alex {fmt(r['lpips_alex'])} vgg {fmt(r['lpips_vgg'])}")
+          f"LPIPS ({result['lpips_net']}) {fmt(r['lpips'])} [alex {fmt(r['lpips_alex'])} vgg {fmt(r['lpips_vgg'])}]")
     if extra is not None:
         kept = f", kept {fmt(r['mask_kept_fraction'], 4)}" if "mask_kept_fraction" in r else ""
-        print(f"  compressed: {r['model_bytes_compressed']} bytes (dense fp32 {r['model_bytes_dense']}){kept}, "
-              f"PSNR {fmt(r['psnr_compressed'], 2)}")
+        psnr_c = f", PSNR {fmt(r['psnr_compressed'], 2)}" if "psnr_compressed" in r else ""
+        print(f"  compressed: {r['model_bytes_compressed']} bytes (dense fp32 {r['model_bytes_dense']}){kept}{psnr_c}")
     for net, why in result["lpips_unavailable"].items():
         print(f"  LPIPS {net}: null ({why})")
     print(f"  -> {out}")
+    if r["num_nonfinite"]:
+        raise NonFiniteRender(f"{r['num_nonfinite']} of {result['num_images']} test renders hold NaN or infinity; "
+                              f"their metrics and every mean are null in {out}")
     return out
 
 

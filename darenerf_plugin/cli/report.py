@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> dict | None:
                     description=(ReportArgs.__doc__ or "") + "\n\nmodes:\n" + _modes_help()
                     + "\n\nFlags after `--` go to darenerf-train's parser for every variant, e.g. "
                       "`-- --datamanager.batch-size 1024`.")
-    from darenerf_plugin.report.modes import MODES, ModeContext, build_variants, parse_values, scene_info
+    from darenerf_plugin.launch import scene_info
+    from darenerf_plugin.report.modes import MODES, ModeContext, build_variants, parse_values
     from darenerf_plugin.report.render import render_report
     from darenerf_plugin.report.runner import run_report
     from darenerf_plugin.report.seeds import with_seeds

@@ -39,24 +39,57 @@ def _component_class(name: str, base: type, where: str) -> type:
     return cls
 
 
-def to_dict(cfg: Any) -> Any:
-    """Turn a config dataclass (recursively) into JSON-compatible values."""
+def _declared_classes(tp: Any) -> tuple[type, ...] | None:
+    """The classes a field annotation admits (the members of a union), or None when it names no class."""
+    if get_origin(tp) is typing.Annotated:
+        return _declared_classes(get_args(tp)[0])
+    if _is_union(tp):
+        out: list[type] = []
+        for arg in get_args(tp):
+            cls = _declared_classes(arg)
+            if cls is None:
+                return None
+            out += cls
+        return tuple(out)
+    return (tp,) if isinstance(tp, type) else None
+
+
+def to_dict(cfg: Any, declared: Any = None, where: str = "config") -> Any:
+    """Turn a config dataclass (recursively) into JSON-compatible values.
+
+    Raises:
+        ConfigError: for a config of a class that its field's annotation does not name (a subclass: a
+            polymorphic component) and that no ``darenerf.*`` entry point registers. Its saved form could not be
+            rebuilt (loading would silently make the annotated base class), so the run refuses to start.
+    """
     if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
         out: dict[str, Any] = {}
-        name = _component_name(type(cfg))
+        cls = type(cfg)
+        name = _component_name(cls)
         if name is not None:
             out[TYPE_KEY] = name
+        else:
+            allowed = _declared_classes(declared) if declared is not None else None
+            if allowed is not None and cls not in allowed:
+                raise ConfigError(
+                    f"{where}: {cls.__module__}.{cls.__qualname__} is not registered in any darenerf.* entry-point "
+                    f"group, so a saved config cannot name it; register it (e.g. [project.entry-points."
+                    f"\"darenerf.fields\"]) and reinstall the package that provides it")
+        try:
+            hints = get_type_hints(cls, include_extras=True)
+        except Exception:  # an annotation that cannot be resolved at run time: no class check below it
+            hints = {}
         for f in dataclasses.fields(cfg):
-            out[f.name] = to_dict(getattr(cfg, f.name))
+            out[f.name] = to_dict(getattr(cfg, f.name), hints.get(f.name), f"{where}.{f.name}")
         return out
     if isinstance(cfg, Path):
         return str(cfg)
     if isinstance(cfg, enum.Enum):
         return cfg.value
     if isinstance(cfg, (list, tuple)):
-        return [to_dict(v) for v in cfg]
+        return [to_dict(v, where=f"{where}[{i}]") for i, v in enumerate(cfg)]
     if isinstance(cfg, dict):
-        return {str(k): to_dict(v) for k, v in cfg.items()}
+        return {str(k): to_dict(v, where=f"{where}.{k}") for k, v in cfg.items()}
     if cfg is None or isinstance(cfg, (bool, int, float, str)):
         return cfg
     raise ConfigError(f"cannot serialise config value of type {type(cfg).__name__}: {cfg!r}")

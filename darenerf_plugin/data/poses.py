@@ -13,8 +13,12 @@ LLFF's ``imgs2poses.py`` and says where it deviates. Conventions:
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
+
+from darenerf_plugin.data.validate import check_rigid
+from darenerf_plugin.errors import DataError
 
 
 def normalize(v: np.ndarray) -> np.ndarray:
@@ -53,6 +57,48 @@ def parse_poses_bounds(array: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     """
     mats = np.asarray(array, dtype=np.float64)[:, :15].reshape(-1, 3, 5)
     return llff_to_opengl(mats), mats[:, :, 4].copy(), np.asarray(array, dtype=np.float64)[:, 15:17].copy()
+
+
+def _load_npy(path: Path, field: str) -> np.ndarray:
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise DataError(path, field, "file is missing") from None
+    except (ValueError, OSError, EOFError) as exc:
+        raise DataError(path, field, f"not a readable .npy array ({exc})") from None
+    if not isinstance(arr, np.ndarray):
+        raise DataError(path, field, "expected a single array (not an .npz archive)")
+    return arr
+
+
+def load_poses_bounds(path: Path, expected_rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Read and validate an LLFF ``poses_bounds.npy`` (the LLFF and Plenoptic parsers read the same file).
+
+    Args:
+        path: the file.
+        expected_rows: how many rows the folder's images / videos need (one per item, sorted).
+
+    Returns:
+        c2w (N, 3, 4) OpenGL, hwf (N, 3), bounds (N, 2), all raw (not normalised).
+    """
+    arr = _load_npy(path, "poses_bounds")
+    if arr.ndim != 2 or arr.shape[1] != 17:
+        raise DataError(path, "shape", f"expected an N x 17 array ([3x5 pose | near, far] per row), "
+                                       f"got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.number):
+        raise DataError(path, "dtype", f"expected numbers, got {arr.dtype}")
+    if arr.shape[0] != expected_rows:
+        what = "images" if expected_rows != 1 else "image"
+        raise DataError(path, "rows", f"has {arr.shape[0]} rows but the folder has {expected_rows} {what} "
+                                      "(one row per item, sorted by name)")
+    c2w, hwf, bounds = parse_poses_bounds(arr)
+    for i in range(len(arr)):
+        check_rigid(c2w[i], path, f"row {i} pose")
+        if not np.all(np.isfinite(hwf[i])) or np.any(hwf[i] <= 0):
+            raise DataError(path, f"row {i} hwf", f"H, W, focal must be positive, got {hwf[i].tolist()}")
+        if not np.all(np.isfinite(bounds[i])) or not 0 < bounds[i, 0] < bounds[i, 1]:
+            raise DataError(path, f"row {i} near/far", f"need 0 < near < far, got {bounds[i].tolist()}")
+    return c2w, hwf, bounds
 
 
 def colmap_to_opengl_c2w(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:

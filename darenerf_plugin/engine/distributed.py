@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import os
-from typing import Any, Callable, TypeVar
+from typing import Any, Callable, Sequence, TypeVar
 
 import numpy as np
 import torch
@@ -197,24 +197,27 @@ class StepSync:
 
     ok: bool
     stop: bool
-    mse: float
+    ray_means: tuple[float, ...]
+    """The step's per-ray loss terms, averaged over the ranks (the mean over the global batch)."""
     samples: float
 
 
-def sync_step(info: DistInfo, params: list[torch.nn.Parameter], ok: bool, stop: bool, mse: float,
+def sync_step(info: DistInfo, params: list[torch.nn.Parameter], ok: bool, stop: bool, ray_means: Sequence[float],
               samples: float) -> StepSync:
     """Average the gradients of ``params`` over the ranks, and agree on the step's flags, in one all-reduce.
 
     A parameter without a gradient on a rank counts as a zero gradient there; it keeps ``grad = None`` only if it
     has none on every rank (as a single process over the whole batch would). A rank whose loss was non-finite
     contributes NaN, so every rank sees a non-finite gradient and skips the step. ``stop``: a rank received
-    SIGINT / SIGTERM; every rank then stops after this step. Returns the agreed flags, the mean photometric loss
-    and the total samples.
+    SIGINT / SIGTERM; every rank then stops after this step. ``ray_means``: this rank's per-ray loss terms (those
+    declared ``ray_mean``; per-step terms are the same on every rank). Returns the agreed flags, the per-ray terms
+    averaged over the ranks and the total samples.
     """
     ref = params[0]
     grads = [p.grad.reshape(-1) if p.grad is not None else torch.zeros(p.numel(), device=ref.device, dtype=p.dtype)
              for p in params]
-    head = torch.tensor([0.0 if ok else float("nan"), float(stop), mse, samples]
+    nr = len(ray_means)
+    head = torch.tensor([0.0 if ok else float("nan"), float(stop), samples, *ray_means]
                         + [0.0 if p.grad is None else 1.0 for p in params], device=ref.device, dtype=torch.float32)
     flat = torch.cat([head] + [g.float() for g in grads])
     try:
@@ -223,13 +226,13 @@ def sync_step(info: DistInfo, params: list[torch.nn.Parameter], ok: bool, stop: 
         raise _lost(exc) from None
     world = info.world_size
     flat /= world
-    nh = 4 + len(params)
+    nh = 3 + nr + len(params)
     # one host read per step for the flags (the logged loss comes with it)
     head_h = flat[:nh].cpu()
     offset = nh
     for i, p in enumerate(params):
         n = p.numel()
-        if float(head_h[4 + i]) > 0:
+        if float(head_h[3 + nr + i]) > 0:
             g = flat[offset:offset + n].view_as(p).to(p.dtype)
             if p.grad is None:
                 p.grad = g.clone()
@@ -242,7 +245,8 @@ def sync_step(info: DistInfo, params: list[torch.nn.Parameter], ok: bool, stop: 
     if not agreed_ok:
         for p in params:
             p.grad = None
-    return StepSync(ok=agreed_ok, stop=float(head_h[1]) > 0, mse=float(head_h[2]), samples=float(head_h[3]) * world)
+    return StepSync(ok=agreed_ok, stop=float(head_h[1]) > 0, ray_means=tuple(float(v) for v in head_h[3:3 + nr]),
+                    samples=float(head_h[2]) * world)
 
 
 def gather_objects(info: DistInfo, obj: Any) -> list[Any]:

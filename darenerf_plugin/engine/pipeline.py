@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from darenerf_plugin.data.datamanager import DataManager
-from darenerf_plugin.data.dataparser import DataParser, DataparserOutputs
+from darenerf_plugin.data.dataparser import DataParser
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError
 from darenerf_plugin.models.base import Model, ModelContext
@@ -29,26 +29,6 @@ def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
-
-
-def describe_field(cfg: TrainConfig, train: DataparserOutputs) -> list[Component]:
-    from darenerf_plugin import registry
-
-    out = []
-    field = getattr(cfg.model, "field", None)
-    if field is not None:
-        name = registry.component_name_of(type(field)) or type(field).__name__
-        if train.dynamic:
-            why = f"scene has times ({train.num_times} distinct in [0, 1]): spatio-temporal planes XY.ZT, XZ.YT, YZ.XT"
-        else:
-            why = "static scene (no times): no time planes; plane x line pairs (TensoRF VM)"
-        out.append(Component("field", name, why))
-        planes = getattr(field, "planes", None)
-        if planes is not None:
-            pname = registry.component_name_of(type(planes)) or type(planes).__name__
-            detail = ", ".join(f"{f.name}={getattr(planes, f.name)}" for f in dataclasses.fields(planes))
-            out.append(Component("planes", pname, detail or "dense texels"))
-    return out
 
 
 class Pipeline:
@@ -85,11 +65,6 @@ class Pipeline:
         parser_name = registry.component_name_of(type(self.config.dataparser)) or type(self.config.dataparser).__name__
         comps = [Component("dataparser", parser_name, f"{self.train.family} data: {len(self.train.images)} training "
                            f"images {self.train.images.hw[1]}x{self.train.images.hw[0]}")]
-        comps += describe_field(self.config, self.train)
-        comps += [Component(*note) for note in self.datamanager.notes]
         comps += [Component(*note) for note in self.model.components()]
+        comps += [Component(*note) for note in self.datamanager.notes]
         return comps
-
-    def model_bytes(self) -> int:
-        """Dense fp32 size of the model's parameters in bytes."""
-        return sum(p.numel() * p.element_size() for p in self.model.parameters())

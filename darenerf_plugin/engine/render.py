@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from darenerf_plugin.engine.evaluate import render_test_images
+from darenerf_plugin.engine.evaluate import evaluate_images
 from darenerf_plugin.engine.loading import LoadedRun
 
 
@@ -54,7 +54,7 @@ def render_test_views(loaded: LoadedRun, out: Path, chunk: int, fps: int) -> lis
         frames.append(img)
         written.append(out / "test" / f"{stem}.png")
 
-    render_test_images(loaded, chunk, save)
+    evaluate_images(loaded.pipeline.model, loaded.pipeline.datamanager, None, (), chunk=chunk, on_image=save)
     write_video(out / "test.mp4", frames, fps)
     return written + [out / "test.mp4"]
 

@@ -80,10 +80,11 @@ class TrainConfig:
     were measured 1.6x faster at batch 4096 (BENCHMARKS.md, "Training in passes")."""
     max_nonfinite_steps: int = 20
     """Stop after this many consecutive steps with a non-finite loss or gradient (each such step is skipped)."""
-    inject_nonfinite_steps: tuple[int, ...] = ()
-    """Testing aid: make the loss at these steps NaN (exercises the non-finite guard)."""
+    inject_nonfinite_steps: tyro.conf.Suppress[tuple[int, ...]] = ()
+    """Test hook, not a command-line flag: make the loss at these steps NaN (the non-finite guard's tests set it
+    through ``tests/engine/nonfinite_train.py``)."""
     dataparser: DataParserConfig = dataclasses.field(default_factory=DataParserConfig)
-    """Dataset format (detected from the folder's contents unless named with --dataparser)."""
+    """Dataset format (detected from the folder's contents unless named with --format)."""
     datamanager: DataManagerConfig = dataclasses.field(default_factory=DataManagerConfig)
     """Ray batches."""
     model: ModelConfig = dataclasses.field(default_factory=RadianceModelConfig)

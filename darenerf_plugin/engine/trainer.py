@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import contextlib
-import json
-import math
 import signal
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -15,13 +12,13 @@ import torch
 
 from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine import distributed as ddp
+from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
 from darenerf_plugin.engine.logging import NullLogger, RunLogger
 from darenerf_plugin.engine.optim import build_optimizer, lr_scale, set_lr
 from darenerf_plugin.engine.pipeline import Pipeline
 from darenerf_plugin.engine.run_dir import prepare_run_dir
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError, TrainingDiverged
-from darenerf_plugin.eval.metrics import psnr
 
 
 # Samples per training pass on CPU with train_chunk -1. One pass over 4096 rays x 440 samples makes per-sample
@@ -86,6 +83,7 @@ class Trainer:
         self.reset_step = 0
         self.nonfinite_total = 0
         self.nonfinite_run = 0
+        self.ray_terms: tuple[str, ...] = ()  # the loss terms the model declared per-ray in the last step
         self.last_checkpoint: Path | None = None
         self.stop_requested: list[int] = []  # signals received (filled while train() runs)
         self._events_this_step = False
@@ -201,14 +199,17 @@ class Trainer:
         if self.dist.enabled:
             # average the gradients over the ranks; agree on skipping (non-finite anywhere) and on stopping
             params = [p for g in self.optimizer.param_groups for p in g["params"]]
-            mse_local = float(losses["mse"].detach()) if "mse" in losses else float("nan")
-            agreed = ddp.sync_step(self.dist, params, ok, bool(self.stop_requested), mse_local, num_samples)
+            # per-ray terms differ between the ranks' rays (the global batch's mean is their average); per-step
+            # terms are the same on every rank
+            ray_terms = [k for k in self.ray_terms if k in losses]
+            agreed = ddp.sync_step(self.dist, params, ok, bool(self.stop_requested),
+                                   [float(losses[k].detach()) for k in ray_terms], num_samples)
             ok, num_samples = agreed.ok, agreed.samples
             if agreed.stop:  # some rank got SIGINT / SIGTERM: every rank stops after this same step
                 if not self._stop_agreed:
                     self._stop_agreed.append(self.stop_requested[0] if self.stop_requested else signal.SIGTERM)
-            if "mse" in losses:  # the plane regularisers are the same on every rank; the photometric loss is not
-                losses["mse"] = torch.tensor(agreed.mse, device=losses["mse"].device)
+            for k, v in zip(ray_terms, agreed.ray_means):
+                losses[k] = torch.tensor(v, device=losses[k].device)
         loss = sum(losses.values())
         if ok:
             ok = self._grads_finite()
@@ -229,10 +230,9 @@ class Trainer:
             torch.nn.utils.clip_grad_norm_([p for g in self.optimizer.param_groups for p in g["params"]],
                                            cfg.optim.max_grad_norm)
         self.optimizer.step()
-        mse = float(losses["mse"].detach())
-        return {"loss": float(loss.detach()), "mse": mse, "train_psnr": -10 * math.log10(max(mse, 1e-12)),
-                "lr_scale": scale, "samples": num_samples,
-                **{f"loss_{k}": float(v.detach()) for k, v in losses.items() if k != "mse"}}
+        values = {k: float(v) for k, v in losses.items()}
+        return {"loss": float(loss.detach()), **self.model.train_metrics(values), "lr_scale": scale,
+                "samples": num_samples, **{f"loss_{k}": v for k, v in values.items()}}
 
     def pass_rays(self, n: int) -> int:
         """Rays per forward/backward pass for a batch of ``n`` (see ``TrainConfig.train_chunk``)."""
@@ -247,11 +247,12 @@ class Trainer:
     def _forward_backward(self, batch, scale: float) -> tuple[dict[str, torch.Tensor], float, bool]:
         """Losses of ``batch`` and their gradients, in passes of at most ``train_chunk`` rays.
 
-        Each pass back-propagates its share of the batch-mean photometric loss (weight rays / batch), and the first
-        pass also the plane regularisers, so the accumulated gradient equals one pass over the whole batch. The
-        passes share one prepared state where the model offers it (``Model.prepare_passes``: DaReNeRF decodes its
-        planes once per step, not once per pass). Returns the detached losses summed over passes, the number of
-        samples, and whether the loss is finite.
+        Each loss term declares its reduction (``models.base.Loss``): a ``ray_mean`` term is back-propagated from
+        every pass weighted by the pass's share of the batch (rays / batch), a ``step`` term from the first pass
+        only, so the accumulated gradient equals one pass over the whole batch. The passes share one prepared
+        state where the model offers it (``Model.prepare_passes``: DaReNeRF decodes its planes once per step, not
+        once per pass). Returns the detached losses reduced over the passes, the number of samples, and whether
+        the loss is finite.
         """
         n = len(batch)
         chunk = self.pass_rays(n)
@@ -263,9 +264,11 @@ class Trainer:
         for start in range(0, n, chunk):
             part = batch if chunk == n else batch.slice(start, start + chunk)
             out = self.model(part) if state is None else self.model(part, state=state)
-            losses = self.model.losses(out, part, scale)
+            terms = self.model.losses(out, part, scale)
+            self.ray_terms = tuple(k for k, t in terms.items() if t.reduction == "ray_mean")
             weight = len(part) / n
-            losses = {k: (v * weight if k == "mse" else v) for k, v in losses.items() if k == "mse" or start == 0}
+            losses = {k: t.value * weight if t.reduction == "ray_mean" else t.value
+                      for k, t in terms.items() if t.reduction == "ray_mean" or start == 0}
             loss = sum(losses.values())
             if self.step in self.config.inject_nonfinite_steps:
                 loss = loss * float("nan")
@@ -281,24 +284,17 @@ class Trainer:
             torch.autograd.backward([c for c, _ in back], [g for _, g in back])
         return total, samples, True
 
-    @torch.no_grad()
     def evaluate_psnr(self, n_images: int | None = None) -> float | None:
-        """Mean PSNR over ``n_images`` evenly spaced test images (all when None)."""
+        """Mean PSNR over ``n_images`` evenly spaced test images (all when None); None without test images or
+        when a render is not finite (logged as an event, never averaged away)."""
         dm = self.datamanager
-        total = dm.num_eval_images()
-        if total == 0:
+        ids = evenly_spaced(dm.num_eval_images(), n_images)
+        if not ids:
             return None
-        n = total if n_images is None else min(n_images, total)
-        ids = sorted({round(i * (total - 1) / max(n - 1, 1)) for i in range(n)})
-        self.model.eval()
-        vals = []
-        for i in ids:
-            rays, gt = dm.eval_image(i)
-            pred = self.model.render(rays, chunk=self.config.eval_chunk)["rgb"].view(gt.shape).clamp(0, 1)
-            vals.append(float(psnr(pred.cpu(), gt)))
-        self.model.train()
-        finite = [v for v in vals if math.isfinite(v)]
-        return sum(finite) / len(finite) if finite else None
+        ev = evaluate_images(self.model, dm, ids, ("psnr",), chunk=self.config.eval_chunk)
+        if ev.num_nonfinite:
+            self.logger.event(self.step, f"test renders not finite: {ev.num_nonfinite} of {len(ids)} images")
+        return ev.means()["psnr"]
 
     def train(self) -> Path:
         """Train to ``max_steps``; returns the run folder."""

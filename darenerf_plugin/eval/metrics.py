@@ -3,7 +3,7 @@
 Layout
 ------
 Every function takes two images of the same shape, channels last, float values in ``[0, data_range]``
-(``data_range`` defaults to 1, the convention of method-spec section 4.7):
+(``data_range`` defaults to 1: images are floats in [0, 1]):
 
 * ``(H, W, C)``   one image -> a 0-dim tensor;
 * ``(N, H, W, C)`` a batch   -> a ``(N,)`` tensor, one value per image (never averaged over the batch, so that

@@ -1,5 +1,5 @@
-"""The numbers ``darenerf-eval`` reports for the compressed model file: its size, the kept fraction of the
-coefficients, and the PSNR of the model reloaded from it."""
+"""The numbers ``darenerf-eval`` reports for the compressed model: its size, the kept fraction of the
+coefficients, and the PSNR of the model rebuilt from the compressed bytes."""
 
 from __future__ import annotations
 
@@ -9,53 +9,66 @@ from typing import Any
 import torch
 
 from darenerf_plugin.engine.checkpoint import load_model_state
-from darenerf_plugin.engine.evaluate import render_test_images
-from darenerf_plugin.engine.loading import LoadedRun
-from darenerf_plugin.eval import metrics
-from darenerf_plugin.export.model_file import find_plane_param, load_model_file, write_model_file
+from darenerf_plugin.engine.evaluate import ImageEvaluation, evaluate_images
+from darenerf_plugin.export.model_file import (
+    ExportSummary,
+    decode_model,
+    encode_model,
+    find_plane_param,
+    summarize,
+    write_model_file,
+)
 from darenerf_plugin.planes.dare import DarePlanes
 
 
-def has_dare_planes(loaded: LoadedRun) -> bool:
-    """Whether the run's field stores its planes as DTCWT coefficients (``darenerf-eval`` exports those by
-    default)."""
-    found = find_plane_param(loaded.pipeline.model)
-    return found is not None and isinstance(found[1], DarePlanes)
+def is_masked(model: torch.nn.Module) -> bool:
+    """Whether the model's planes are DTCWT coefficients with DaReNeRF-S masks."""
+    found = find_plane_param(model)
+    return found is not None and isinstance(found[1], DarePlanes) and bool(found[1].config.masks)
 
 
-def mean_test_psnr(loaded: LoadedRun, chunk: int) -> float | None:
-    """Mean PSNR over the test images (finite values only, as ``results.psnr``)."""
-    values: list[float] = []
-
-    def score(i: int, pred: torch.Tensor, gt: torch.Tensor) -> None:
-        v = metrics.finite_or_none(metrics.psnr(pred, gt))
-        if v is not None:
-            values.append(v)
-
-    render_test_images(loaded, chunk, score)
-    return sum(values) / len(values) if values else None
+def compressed_summary(model: torch.nn.Module, method: str = "", step: int = 0) -> ExportSummary:
+    """What the model file of ``model`` would hold, encoded in memory (nothing is written)."""
+    data, header = encode_model(model, method=method, step=step)
+    return summarize(model, data, header)
 
 
-def compressed_results(loaded: LoadedRun, path: Path, chunk: int = 8192) -> dict[str, Any]:
-    """Write the run's model file to ``path``, reload the model from it, and measure it.
+def _decoded_planes(model: torch.nn.Module) -> list[torch.Tensor]:
+    found = find_plane_param(model)
+    return [] if found is None else [p.detach().clone() for p in found[1].decode()]
 
-    The model is restored to its fp32 state afterwards, so the caller can go on evaluating it.
+
+@torch.no_grad()
+def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chunk: int = 8192) -> dict[str, Any]:
+    """Write the run's model file to ``path``, rebuild the model from it, and measure it.
+
+    The rebuilt model is rendered only where its decoded planes differ from the fp32 model's (``reference``, the
+    evaluation of the fp32 model on the same images, is reused otherwise: the file stores everything but the
+    planes losslessly). The model is restored to its fp32 state afterwards, so the caller can go on using it.
 
     Returns:
-        ``model_bytes_compressed`` (file size), ``psnr_compressed`` (mean test PSNR of the reloaded model) and,
-        for masked models, ``mask_kept_fraction`` (kept / all plane coefficients, an unmasked lowpass counting
-        as kept).
+        ``model_bytes_compressed`` (file size), ``psnr_compressed`` (mean test PSNR of the rebuilt model, over the
+        images of ``reference``), ``compressed_rendered`` (whether it was rendered) and, for masked models,
+        ``mask_kept_fraction`` (kept / all plane coefficients, an unmasked lowpass counting as kept).
     """
     model = loaded.pipeline.model
-    method = loaded.config.method_name
-    summary = write_model_file(model, path, method=method, step=loaded.step)
+    summary = write_model_file(model, path, method=loaded.config.method_name, step=loaded.step)
     fp32 = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    before = _decoded_planes(model)
     try:
-        load_model_file(model, path, method=method)
-        psnr = mean_test_psnr(loaded, chunk)
+        _, state = decode_model(path.read_bytes(), source=str(path))
+        load_model_state(model, state)
+        after = _decoded_planes(model)
+        same = len(before) == len(after) and all(torch.equal(a, b) for a, b in zip(before, after))
+        if same:
+            psnr = reference.means()["psnr"]
+        else:
+            ids = [r["id"] for r in reference.rows]
+            psnr = evaluate_images(model, loaded.pipeline.datamanager, ids, ("psnr",), chunk=chunk).means()["psnr"]
     finally:
         load_model_state(model, fp32)
-    out: dict[str, Any] = {"model_bytes_compressed": summary.file_bytes, "psnr_compressed": psnr}
+    out: dict[str, Any] = {"model_bytes_compressed": summary.file_bytes, "psnr_compressed": psnr,
+                           "compressed_rendered": not same}
     if summary.masked:
         out["mask_kept_fraction"] = summary.kept_fraction
     return out

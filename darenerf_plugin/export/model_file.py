@@ -1,6 +1,6 @@
 """The compressed model file (``.drnf``): writing a trained model and loading it back, without pickle.
 
-What is stored (following MWN's ``compress.py``, method-spec 3.2; paper tables S3-S6 count "8-bit*" sizes):
+What is stored (following MWN's ``compress.py``; paper tables S3-S6 count "8-bit*" sizes):
 
 * the coefficients of the field's 2-D plane parameterisation (``PlaneField.planes``: DaRe lowpass and highpass
   tensors, or the texels of dense HexPlane / TensoRF planes), quantised per tensor to ``bits`` (8) bits with
@@ -73,6 +73,7 @@ from darenerf_plugin.export import codec
 from darenerf_plugin.planes.base import PlaneParam
 from darenerf_plugin.planes.dare import DarePlanes
 from darenerf_plugin.utils.io import atomic_write
+from darenerf_plugin.utils.sizes import parameter_bytes
 
 MAGIC = b"\x89DRN\r\n\x1a\n"
 VERSION = 1
@@ -132,7 +133,7 @@ class ExportSummary:
     """What a written model file holds.
 
     Attributes:
-        path: the file.
+        path: the file (None when encoded in memory only).
         file_bytes: its size.
         dense_bytes: fp32 bytes of all model parameters (``results.model_bytes_dense``).
         coefficients: coefficients of the plane parameterisation (lowpass + highpass, or texels).
@@ -143,7 +144,7 @@ class ExportSummary:
             coefficient at 8 bits).
     """
 
-    path: Path
+    path: Path | None
     file_bytes: int
     dense_bytes: int
     coefficients: int
@@ -267,20 +268,25 @@ def encode_model(model: nn.Module, method: str = "", step: int = 0,
     return PREAMBLE.pack(MAGIC, VERSION, len(head), zlib.crc32(head)) + head + b"".join(payload), header
 
 
+def summarize(model: nn.Module, data: bytes, header: dict[str, Any], path: Path | None = None) -> ExportSummary:
+    """The :class:`ExportSummary` of the encoded ``data`` / ``header`` of ``model`` (``path``: where it lives, if
+    written)."""
+    coeffs = [e for e in header["tensors"] if e["kind"] == "quantized"]
+    return ExportSummary(
+        path=path, file_bytes=len(data), dense_bytes=parameter_bytes(model),
+        coefficients=sum(math.prod(e["shape"]) for e in coeffs), kept=sum(e["count"] for e in coeffs),
+        masked=any(e["mask"] is not None for e in coeffs),
+        section_bytes={s["name"]: s["length"] for s in header["sections"]},
+        decoded_bytes={s["name"]: s["decoded_length"] for s in header["sections"]})
+
+
 def write_model_file(model: nn.Module, path: Path, method: str = "", step: int = 0,
                      options: ExportOptions = ExportOptions()) -> ExportSummary:
     """Encode ``model`` (see :func:`encode_model`) and write it atomically to ``path``."""
     data, header = encode_model(model, method=method, step=step, options=options)
     path = Path(path)
     atomic_write(path, lambda fh: fh.write(data))
-    coeffs = [e for e in header["tensors"] if e["kind"] == "quantized"]
-    return ExportSummary(
-        path=path, file_bytes=len(data),
-        dense_bytes=sum(p.numel() * p.element_size() for p in model.parameters()),
-        coefficients=sum(math.prod(e["shape"]) for e in coeffs), kept=sum(e["count"] for e in coeffs),
-        masked=any(e["mask"] is not None for e in coeffs),
-        section_bytes={s["name"]: s["length"] for s in header["sections"]},
-        decoded_bytes={s["name"]: s["decoded_length"] for s in header["sections"]})
+    return summarize(model, data, header, path)
 
 
 # ----------------------------------------------------------------------------------------------- reading

@@ -70,7 +70,8 @@ class Field(nn.Module, abc.ABC):
         """Parameters per optimiser group: ``"grid"`` (planes, coefficients, masks) and ``"net"`` (MLPs, bases)."""
 
     def losses(self, state: Any, scale: float) -> dict[str, Tensor]:
-        """Weighted regularisers (TV, L1, mask ...); ``scale`` is the current learning-rate decay factor."""
+        """Weighted regularisers of the field's parameters (TV, L1, mask ...), counted once per training step
+        however many passes it takes; ``scale`` is the current learning-rate decay factor."""
         return {}
 
     def resample(self, reso: tuple[int, int, int], time_reso: int, crop: Tensor | None = None) -> bool:
@@ -84,3 +85,16 @@ class Field(nn.Module, abc.ABC):
     def stats(self) -> dict[str, float]:
         """Scalars worth logging."""
         return {}
+
+    def components(self) -> list[tuple[str, str, str]]:
+        """(component, choice, why) of what the field built from the scene (printed and recorded in the run
+        folder's components.json)."""
+        doc = (type(self.config).__doc__ or "").strip()
+        return [("field", registered_name(self.config), doc.splitlines()[0] if doc else "")]
+
+
+def registered_name(config: object) -> str:
+    """The name a component config is registered under (``fields/plane-field``), else its class name."""
+    from darenerf_plugin import registry  # lazy: the registry loads plugins, which import fields
+
+    return registry.component_name_of(type(config)) or type(config).__name__

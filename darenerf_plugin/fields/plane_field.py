@@ -20,21 +20,22 @@ appearance = V^RF . concat_k f_k (a bias-free linear map to ``app_dim``), decode
 How the 2-D planes are stored is the job of the plane parameterisation (``planes``): a dense grid for the
 baselines, DTCWT coefficients for DaReNeRF. All 2-D planes of the field (12 for a dynamic scene, 6 for a static
 one) live in one parameterisation, so they are decoded together, once per step. Lines are always dense (a 1-D
-signal has no 2-D wavelet transform; DaReNeRF's static variant keeps TensoRF's lines, method-spec 2.4).
+signal has no 2-D wavelet transform; DaReNeRF's static variant keeps TensoRF's lines).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Annotated, Any, Literal, Union
 
 import torch
+import tyro
 import torch.nn.functional as F
 from jaxtyping import Float
 from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import builds
-from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext
+from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext, registered_name
 from darenerf_plugin.fields.mlp import ColorMLP, ColorMLPConfig
 from darenerf_plugin.kernels.plane_sampling import sample_plane_pairs
 from darenerf_plugin.kernels.regularizers import total_variation
@@ -47,12 +48,27 @@ PARTNER_AXES = (2, 1, 0)
 GROUPS = ("density", "app")
 
 
+def plane_choices() -> Any:
+    """Every registered plane parameterisation (``darenerf.planes``) as a subcommand of the command line:
+    ``model.field.planes:dense``, ``model.field.planes:dare``, and any a plugin registers. Read when the CLI is
+    built, so a plugin's plane type is a choice as soon as it is installed."""
+    from darenerf_plugin import registry  # lazy: the registry imports plugins, which import this module
+
+    options = [Annotated[cls, tyro.conf.subcommand(name)]
+               for name, cls in registry.load_all("darenerf.planes").items()
+               if isinstance(cls, type) and issubclass(cls, PlaneParamConfig)]
+    return Union[tuple(options)] if options else PlaneParamConfig  # type: ignore[return-value]
+
+
 @dataclasses.dataclass
 class PlaneFieldConfig(FieldConfig):
     """Paired-plane field: HexPlane on dynamic scenes, TensoRF VM on static ones."""
 
-    planes: PlaneParamConfig = dataclasses.field(default_factory=DensePlaneConfig)
-    """How the 2-D planes are stored: the dense grid (HexPlane / TensoRF) or DTCWT coefficients (DaReNeRF)."""
+    planes: Annotated[PlaneParamConfig, tyro.conf.arg(constructor_factory=plane_choices)] = dataclasses.field(
+        default_factory=DensePlaneConfig)
+    """How the 2-D planes are stored: the dense grid (HexPlane / TensoRF) or DTCWT coefficients (DaReNeRF). On
+    the command line a subcommand, ``model.field.planes:dense`` or ``model.field.planes:dare``; its flags
+    (``--model.field.planes.levels 2``) select the method's own type without it."""
     density_components: tuple[int, int, int] = (24, 24, 24)
     """Density components R^sigma per pair (HexPlane D-NeRF / supplementary E: 24; TensoRF VM-192: 16)."""
     app_components: tuple[int, int, int] = (48, 48, 48)
@@ -194,6 +210,16 @@ class PlaneField(Field):
         if self.density_weights is not None:
             net += list(self.density_weights)
         return {"grid": grid, "net": net}
+
+    def components(self) -> list[tuple[str, str, str]]:
+        if self.dynamic:
+            why = (f"scene has times ({self.context.num_times} distinct in [0, 1]): spatio-temporal planes "
+                   "XY.ZT, XZ.YT, YZ.XT")
+        else:
+            why = "static scene (no times): no time planes; plane x line pairs (TensoRF VM)"
+        planes = self.config.planes
+        return [("field", registered_name(self.config), why),
+                ("planes", registered_name(planes), planes.describe())]
 
     def losses(self, state: PlaneFieldState, scale: float) -> dict[str, Tensor]:
         cfg = self.config

@@ -1,7 +1,7 @@
 // Bilinear sampling of stacked feature planes and its adjoint (a scatter-add), for CPU training.
 //
 // Why: on CPU the backward of F.grid_sample and of F.embedding_bag dominates a training step (the latter sorts
-// every index to group duplicates; environment.md section 4, and our profile). Bilinear sampling is a sparse
+// every index to group duplicates; BENCHMARKS.md, plane sampling). Bilinear sampling is a sparse
 // linear map with K = 4 taps per point, so its adjoint is a scatter-add. Here every thread owns a contiguous
 // range of table rows and scans all taps, adding only those that fall in its range: no atomics, no private
 // copies of the table, and each row accumulates its taps in point order, so results are bit-identical for any
@@ -11,13 +11,18 @@
 #include <ATen/Parallel.h>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <vector>
 
 namespace {
 
-// Corners and weights of bilinear interpolation, exactly as plane_sampling._corner_indices computes them.
+// Corners and weights of bilinear interpolation, exactly as plane_sampling._corner_indices computes them. A NaN
+// coordinate reads the plane's first texels with NaN weights: its features are NaN (as the coordinate) and it can
+// never index outside the table (casting NaN to an integer is undefined behaviour).
 template <typename scalar_t>
 inline void corners(scalar_t u, scalar_t v, int64_t H, int64_t W, int64_t off, int32_t* idx, scalar_t* w) {
+  const bool nan = std::isnan(u) || std::isnan(v);
+  if (nan) u = v = scalar_t(-1);
   scalar_t x = (u + 1) * scalar_t(0.5) * scalar_t(W - 1);
   scalar_t y = (v + 1) * scalar_t(0.5) * scalar_t(H - 1);
   x = std::min(std::max(x, scalar_t(0)), scalar_t(W - 1));
@@ -31,6 +36,7 @@ inline void corners(scalar_t u, scalar_t v, int64_t H, int64_t W, int64_t off, i
   idx[0] = int32_t(off + yi * W + xi); idx[1] = int32_t(off + yi * W + x1);
   idx[2] = int32_t(off + y1 * W + xi); idx[3] = int32_t(off + y1 * W + x1);
   w[0] = (1 - wx) * (1 - wy); w[1] = wx * (1 - wy); w[2] = (1 - wx) * wy; w[3] = wx * wy;
+  if (nan) w[0] = w[1] = w[2] = w[3] = std::numeric_limits<scalar_t>::quiet_NaN();
 }
 
 // K planes stacked in one (N, C) table; plane k reads its (u, v) from columns axes[k] of points (P, D), its

@@ -7,7 +7,7 @@ Two implementations of the same operation:
 * :func:`sample_planes` writes bilinear interpolation as a gather of four rows of a (H*W, C) table per point,
   combined with per-point weights, and samples several planes with the same channel count in one call by stacking
   their tables. Backends: ``"embedding_bag"`` (pure PyTorch; on CPU 2.4x faster forward plus backward than
-  grid_sample, environment.md section 4; its backward sorts the indices), ``"native"`` (the compiled CPU kernel of
+  grid_sample, BENCHMARKS.md; its backward sorts the indices), ``"native"`` (the compiled CPU kernel of
   :mod:`.native`, whose backward is a sort-free scatter-add), and ``"auto"`` (native on CPU when it builds,
   embedding_bag otherwise, which is also the CUDA path). All are tested to agree in value and gradient.
 
@@ -37,7 +37,13 @@ def sample_plane_reference(plane: Float[Tensor, "1 c h w"], coords: Float[Tensor
 
 
 def _corner_indices(coords: Tensor, h: int, w: int) -> tuple[Tensor, Tensor]:
-    """Row-major indices (P, 4) of the four neighbours and their bilinear weights (P, 4)."""
+    """Row-major indices (P, 4) of the four neighbours and their bilinear weights (P, 4).
+
+    A point with a NaN coordinate gets the indices of the first texels and NaN weights: NaN features, never an
+    index outside the plane (``.long()`` of NaN is undefined); the compiled kernel does the same.
+    """
+    nan = torch.isnan(coords).any(-1)
+    coords = coords.masked_fill(nan[:, None], -1.0)
     x = ((coords[:, 0] + 1) * 0.5 * (w - 1)).clamp(0, w - 1)
     y = ((coords[:, 1] + 1) * 0.5 * (h - 1)).clamp(0, h - 1)
     x0 = x.floor().clamp(max=max(w - 2, 0))
@@ -49,7 +55,7 @@ def _corner_indices(coords: Tensor, h: int, w: int) -> tuple[Tensor, Tensor]:
     y1i = (y0i + 1).clamp(max=h - 1)
     idx = torch.stack([y0i * w + x0i, y0i * w + x1i, y1i * w + x0i, y1i * w + x1i], dim=-1)
     wts = torch.stack([(1 - wx) * (1 - wy), wx * (1 - wy), (1 - wx) * wy, wx * wy], dim=-1)
-    return idx, wts
+    return idx, wts.masked_fill(nan[:, None], float("nan"))
 
 
 def plane_table(plane: Float[Tensor, "1 c h w"]) -> Float[Tensor, "hw c"]:

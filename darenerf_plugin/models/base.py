@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from torch import Tensor, nn
@@ -34,6 +34,32 @@ class ModelContext:
     dynamic: bool
     num_times: int
     max_steps: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Loss:
+    """One weighted loss term and how the trainer reduces it over a step (nerfstudio's ``get_loss_dict`` entry).
+
+    A step may be trained in several passes over parts of its ray batch (``TrainConfig.train_chunk``); the trainer
+    reads ``reduction`` to make the accumulated gradient that of one pass over the whole batch.
+    """
+
+    value: Tensor
+    """The weighted scalar."""
+    reduction: Literal["ray_mean", "step"]
+    """``ray_mean``: a mean over the pass's rays; each pass contributes it weighted by its share of the batch, so
+    the step sees the mean over all rays. ``step``: a term of the parameters only (TV, L1, mask loss), the same in
+    every pass; it is counted once per step."""
+
+
+def ray_mean(value: Tensor) -> Loss:
+    """A loss that is a mean over the rays of the batch it was computed on (see :class:`Loss`)."""
+    return Loss(value, "ray_mean")
+
+
+def per_step(value: Tensor) -> Loss:
+    """A loss counted once per step, however many passes the step takes (see :class:`Loss`)."""
+    return Loss(value, "step")
 
 
 @dataclasses.dataclass
@@ -76,16 +102,23 @@ class Model(nn.Module, abc.ABC):
         """Render a batch: at least ``rgb`` (R, 3). ``state``: from :meth:`prepare_passes` (None: prepare it)."""
 
     @abc.abstractmethod
-    def losses(self, outputs: dict[str, Tensor], batch: RayBatch, lr_scale: float) -> dict[str, Tensor]:
-        """Weighted losses; the trainer sums them."""
+    def losses(self, outputs: dict[str, Tensor], batch: RayBatch, lr_scale: float) -> dict[str, Loss]:
+        """Weighted loss terms, each declaring its reduction (:func:`ray_mean` or :func:`per_step`); the trainer
+        sums them. ``lr_scale`` is the current learning-rate decay factor."""
+
+    def train_metrics(self, losses: dict[str, float]) -> dict[str, float]:
+        """Scalars to log derived from a step's reduced loss values (e.g. the training PSNR of the MSE)."""
+        return {}
 
     @torch.no_grad()
     def render(self, batch: RayBatch, chunk: int = 4096) -> dict[str, Tensor]:
         """Render many rays without gradients, in chunks."""
         outs: dict[str, list[Tensor]] = {}
         for s in range(0, len(batch), chunk):
+            n = min(chunk, len(batch) - s)
             for k, v in self.forward(batch.slice(s, s + chunk), jitter=False).items():
-                if v.ndim >= 1 and v.shape[0] == min(chunk, len(batch) - s):
+                # per-ray outputs only (rgb, depth, accumulation ...): not per-batch counts or the decoded state
+                if isinstance(v, Tensor) and v.ndim >= 1 and v.shape[0] == n and not k.startswith("_"):
                     outs.setdefault(k, []).append(v)
         return {k: torch.cat(v) for k, v in outs.items()}
 

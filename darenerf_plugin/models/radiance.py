@@ -25,7 +25,7 @@ from darenerf_plugin.fields.plane_field import PlaneFieldConfig
 from darenerf_plugin.kernels.rays import ray_box_intersect
 from darenerf_plugin.kernels.sampling import samples_for_box, stratified_samples
 from darenerf_plugin.kernels.volume import composite, render_weights
-from darenerf_plugin.models.base import Model, ModelConfig, ModelContext
+from darenerf_plugin.models.base import Loss, Model, ModelConfig, ModelContext, per_step, ray_mean
 from darenerf_plugin.models.occupancy import OccupancyGrid
 
 
@@ -246,25 +246,22 @@ class RadianceModel(Model):
         return {"rgb": color, "accumulation": acc, "depth": depth, "_state": state,  # type: ignore[dict-item]
                 "num_samples": valid.sum()}
 
-    def losses(self, outputs: dict[str, Tensor], batch: RayBatch, lr_scale: float) -> dict[str, Tensor]:
+    def losses(self, outputs: dict[str, Tensor], batch: RayBatch, lr_scale: float) -> dict[str, Loss]:
         assert batch.rgb is not None
-        out = {"mse": F.mse_loss(outputs["rgb"], batch.rgb)}
-        out.update(self.field.losses(outputs["_state"], lr_scale))
+        out = {"mse": ray_mean(F.mse_loss(outputs["rgb"], batch.rgb))}
+        # the field's regularisers depend on its parameters only, not on the rays
+        out.update({k: per_step(v) for k, v in self.field.losses(outputs["_state"], lr_scale).items()})
         return out
 
-    @torch.no_grad()
-    def render(self, batch: RayBatch, chunk: int = 4096) -> dict[str, Tensor]:
-        outs: dict[str, list[Tensor]] = {"rgb": [], "accumulation": [], "depth": []}
-        for s in range(0, len(batch), chunk):
-            o = self.forward(batch.slice(s, s + chunk), jitter=False)
-            for k in outs:
-                outs[k].append(o[k])
-        return {k: torch.cat(v) for k, v in outs.items()}
+    def train_metrics(self, losses: dict[str, float]) -> dict[str, float]:
+        mse = losses["mse"]
+        return {"mse": mse, "train_psnr": -10 * math.log10(max(mse, 1e-12))}
 
     def components(self) -> list[tuple[str, str, str]]:
         occ = self.config.occupancy
         g = self.config.grid
-        out = [("ray sampler", f"stratified, step {self.config.step_ratio} voxel, per-ray jitter",
+        out = self.field.components()
+        out += [("ray sampler", f"stratified, step {self.config.step_ratio} voxel, per-ray jitter",
                 "NDC: t in [0, 1]" if self.context.ndc else "clipped to the scene box")]
         if occ.update_steps:
             out.append(("occupancy grid", f"updates at {list(occ.update_steps)}",

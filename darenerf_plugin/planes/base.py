@@ -43,6 +43,10 @@ class PlaneParamConfig(InstantiateConfig):
         """Plane heights and widths must be multiples of this (fields round their sizes up to it)."""
         return 1
 
+    def describe(self) -> str:
+        """One line on this parameterisation for the run's component list (default: its settings)."""
+        return ", ".join(f"{f.name}={getattr(self, f.name)}" for f in dataclasses.fields(self))
+
     def round_size(self, n: int) -> int:
         m = self.size_multiple()
         return max(m, ((n + m - 1) // m) * m)
@@ -102,6 +106,3 @@ class PlaneParam(nn.Module, abc.ABC):
     def stats(self) -> dict[str, float]:
         """Numbers worth logging (e.g. mask sparsity)."""
         return {}
-
-    def shapes(self) -> list[tuple[int, int, int]]:
-        return [tuple(p.shape[1:]) for p in self.planes()]

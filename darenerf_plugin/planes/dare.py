@@ -7,14 +7,14 @@ degrees = +-15, +-45, +-75; real and imaginary). The decoded plane is ``dtcwt_in
 everything downstream (sampling, fusion, TV) is HexPlane's / TensoRF's on the decoded plane.
 
 * Initialisation stores the forward transform of the baseline's initial plane, so the first decoded plane equals
-  the baseline's (perfect reconstruction; method-spec 2.2).
+  the baseline's (perfect reconstruction).
 * Sizes: the field rounds plane sizes up to multiples of 2^J (:meth:`DarePlaneConfig.size_multiple`), so the
   transform never pads.
 * Resampling (coarse-to-fine upsampling, box shrinking) happens in the wavelet domain: decode, resize, encode.
 * DaReNeRF-S (``masks=True``): one real logit per coefficient (lowpass too, unless ``mask_lowpass=False``),
   initialised to +1 (kept; MWN's init), applied as a straight-through hard mask; loss ``mask_weight * sum(logits)``.
-  Masks are re-initialised to +1 when the planes are resampled (MWN does the same when its box shrinks): the
-  resampled coefficients are a new basis expansion.
+  When the planes are resampled the mask logits are carried over, resampled over the same window as their
+  coefficients (a reset to +1 would undo all pruning at every upsampling).
 * The filter taps are module-level constants cached per dtype/device, not buffers: checkpoints hold only the
   coefficients (and masks), and a run never depends on filters stored in an old file.
 """
@@ -28,7 +28,7 @@ from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import builds
 from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig, Window, resample_window
-from darenerf_plugin.planes.masks import kept_fraction, mask_loss, straight_through_mask
+from darenerf_plugin.planes.masks import kept_count, kept_fraction, mask_loss, straight_through_mask
 from darenerf_plugin.wavelets import Biort, QShift, dtcwt_forward, dtcwt_inverse
 
 
@@ -110,7 +110,7 @@ class DarePlanes(PlaneParam):
         old = [m.detach().clone() for m in self.mask_logits()]
         self._encode(planes)
         if old:
-            # Carry the mask logits over (method-spec 4.3: "re-initialise to +1 or transform the same way"): a reset
+            # Carry the mask logits over (rather than re-initialising them to +1): a reset
             # would undo all pruning at every upsampling, and the short runs of the quick preset would end with
             # nothing pruned. Each logit map is resampled over the same window as its plane.
             wins = windows if windows is not None else [None] * len(self.lowpass)
@@ -145,6 +145,10 @@ class DarePlanes(PlaneParam):
         if not self.config.masks:
             return {}
         return {"mask_kept_fraction": kept_fraction(self.mask_logits())}
+
+    def kept_count(self) -> int:
+        """Coefficients the hard masks keep (0 without masks)."""
+        return kept_count(self.mask_logits())
 
     def num_coefficients(self) -> int:
         return sum(p.numel() for p in self.lowpass) + sum(h.numel() for hs in self.highpass for h in hs)

@@ -14,6 +14,9 @@ from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig, Window
 class DensePlaneConfig(PlaneParamConfig):
     """Dense grid of texels (the HexPlane / TensoRF baseline)."""
 
+    def describe(self) -> str:
+        return "dense texels"
+
 
 @builds(DensePlaneConfig)
 class DensePlanes(PlaneParam):

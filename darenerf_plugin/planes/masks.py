@@ -1,4 +1,4 @@
-"""Straight-through binary masks on coefficients (DaReNeRF-S, following Masked Wavelet NeRF; method-spec 3.1)."""
+"""Straight-through binary masks on coefficients (DaReNeRF-S, following Masked Wavelet NeRF, paper eq. 5-6)."""
 
 from __future__ import annotations
 
@@ -23,8 +23,11 @@ def mask_loss(logits: list[Tensor]) -> Tensor:
     return sum(m.sum() for m in logits)  # type: ignore[return-value]
 
 
+def kept_count(logits: list[Tensor]) -> int:
+    """Coefficients the hard masks keep (logit >= 0, i.e. sigmoid >= 0.5)."""
+    return sum(int((m >= 0).sum()) for m in logits)
+
+
 def kept_fraction(logits: list[Tensor]) -> float:
     """Fraction of coefficients the hard masks keep."""
-    total = sum(m.numel() for m in logits)
-    kept = sum(int((m >= 0).sum()) for m in logits)
-    return kept / max(total, 1)
+    return kept_count(logits) / max(sum(m.numel() for m in logits), 1)

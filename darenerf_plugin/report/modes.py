@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from pathlib import Path
 from typing import Any, Callable
 
 from darenerf_plugin import registry
@@ -80,14 +79,6 @@ class Mode:
     value_type: Callable[[str], Any] | None = None
     """Parser of ``--values`` (None: the mode takes no values)."""
     value_label: str = ""
-
-
-def scene_info(data: Path, fmt: str | None = None) -> SceneInfo:
-    """The SceneInfo of a dataset folder (detected parser, as darenerf-train does)."""
-    from darenerf_plugin.cli.common import detect_dataparser
-
-    _, spec = detect_dataparser(Path(data), fmt)
-    return spec.config(data=Path(data)).setup().scene_info()
 
 
 def _comparable(cfg: Any) -> Any:

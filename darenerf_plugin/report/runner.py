@@ -54,7 +54,10 @@ import torch
 
 from darenerf_plugin.configs import serialize
 from darenerf_plugin.engine.train_config import TrainConfig
+from darenerf_plugin.engine.evaluate import evenly_spaced
 from darenerf_plugin.errors import ConfigError, UserError
+from darenerf_plugin.export.evaluation import is_masked
+from darenerf_plugin.launch import build_config
 from darenerf_plugin.report import evaluation as ev
 from darenerf_plugin.report.edits import apply_all
 from darenerf_plugin.report.modes import Variant
@@ -127,8 +130,6 @@ def slug(name: str) -> str:
 def variant_config(variant: Variant, data: Path, settings: ReportSettings, run_dir: Path) -> TrainConfig:
     """The TrainConfig of a variant: darenerf-train's parse of the method + pass-through flags, then the
     variant's edits, then the settings every variant shares (seed, device, threads, max_steps, run folder)."""
-    from darenerf_plugin.cli.train import build_config
-
     argv = ["--data", str(data), "--preset", settings.preset]
     if settings.data_format:
         argv += ["--format", settings.data_format]
@@ -306,7 +307,7 @@ class VariantRunner:
         total = self.total_images
         subset = self.subset
         n_fin = total if self.settings.final_images is None else min(self.settings.final_images, total)
-        full = sorted(set(ev.image_ids(total, n_fin)) | set(subset))
+        full = sorted(set(evenly_spaced(total, n_fin)) | set(subset))
         want = full if final else subset
         c = self.cost_per_image
         if self.allowance is None or c is None:
@@ -318,11 +319,11 @@ class VariantRunner:
         if final:  # never less than the curve subset at the end
             n = max(afford - len(subset), 0)
             extra = [i for i in full if i not in subset]
-            keep = [extra[j] for j in ev.image_ids(len(extra), n)] if n and extra else []
+            keep = [extra[j] for j in evenly_spaced(len(extra), n)] if n and extra else []
             ids = sorted(set(subset) | set(keep))
             return ids, len(ids) < len(want)
         n = max(afford, 1)
-        return [subset[j] for j in ev.image_ids(len(subset), n)], True
+        return [subset[j] for j in evenly_spaced(len(subset), n)], True
 
     # --------------------------------------------------------------------------------------------- evaluate
     def evaluate(self, triggers: list[dict[str, Any]], final: bool, stop_reason: str | None = None) -> None:
@@ -337,7 +338,7 @@ class VariantRunner:
         what = ", ".join(f"{t['kind']} {t['value']:g}" for t in triggers) or "end"
         self.progress.update(tr.train_seconds, f"{tr.train_seconds:.0f} s",
                              f"evaluating at {what} ({len(ids)} images)", force=True)
-        res = ev.evaluate_images(tr.model, tr.datamanager, ids, self.nets, chunk=self.settings.eval_chunk)
+        res = ev.evaluate_report_images(tr.model, tr.datamanager, ids, self.nets, chunk=self.settings.eval_chunk)
         size = ev.sizes(tr.model)
         t_images = time.perf_counter() - t0
         comp, comp_err = None, None
@@ -345,17 +346,16 @@ class VariantRunner:
             comp, comp_err = ev.compressed_bytes(tr.model, self.cfg)
             self.export_rate = (time.perf_counter() - t0 - t_images) / max(dense, 1)
         t_eval = time.perf_counter() - t0
-        per = res["per_image"]
         curve_ids = [i for i in ids if i in set(self.subset)]
         rec: dict[str, Any] = {
             "triggers": triggers, "final": final, "step": tr.step, "train_seconds": tr.train_seconds,
             "num_images": len(ids), "image_ids": ids, "shrunk": shrunk,
-            **ev.mean_metrics(per),
-            "curve": {"image_ids": curve_ids, **ev.mean_metrics(per, curve_ids)},
-            "per_image": per,
+            **res.means(), "num_nonfinite": res.num_nonfinite,
+            "curve": {"image_ids": curve_ids, **res.means(curve_ids)},
+            "per_image": ev.per_image_columns(res),
             "dense_bytes": size["dense_bytes"], "kept_bytes": size["kept_bytes"], "sparsity": size["sparsity"],
             "compressed_bytes": comp, "compressed_error": comp_err,
-            "eval_seconds": t_eval, "render_seconds": res["render_seconds"], "export_seconds": t_eval - t_images,
+            "eval_seconds": t_eval, "render_seconds": res.render_seconds, "export_seconds": t_eval - t_images,
         }
         if stop_reason is not None:
             rec["stop_reason"] = stop_reason
@@ -437,9 +437,9 @@ class VariantRunner:
         self.total_images = tr.datamanager.num_eval_images()
         if self.total_images == 0:
             raise ConfigError(f"{self.cfg.data}: the dataset has no test images to evaluate")
-        self.subset = ev.image_ids(self.total_images, self.settings.eval_images)
+        self.subset = evenly_spaced(self.total_images, self.settings.eval_images)
         self.wants_compressed = (self.settings.compressed == "all"
-                                 or (self.settings.compressed == "masked" and ev.is_masked(tr.model)))
+                                 or (self.settings.compressed == "masked" and is_masked(tr.model)))
         if self.settings.budgets:
             self.progress.start(self.label, self.settings.budgets[-1], "s of training")
         else:
@@ -489,7 +489,7 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
                quiet: bool = False, render: bool = True, baseline: str | None = None) -> dict[str, Any]:
     """Train and evaluate every variant (skipping finished ones), writing report.json (+ md / png). ``baseline``
     (the scene's baseline method) is recorded for the paired differences over seeds."""
-    from darenerf_plugin.report.modes import scene_info
+    from darenerf_plugin.launch import scene_info
     from darenerf_plugin.report.render import render_report
 
     t_start = time.perf_counter()

@@ -76,11 +76,6 @@ def biort_coeffs(name: str) -> dict[str, tuple[float, ...]]:
     return dict(_BIORT_DATA[check_biort(name)])
 
 
-def qshift_coeffs(name: str) -> dict[str, tuple[float, ...]]:
-    """The raw float64 coefficients of a q-shift pair, keyed ``h0a`` ... ``g1b``."""
-    return dict(_QSHIFT_DATA[check_qshift(name)])
-
-
 def get_biort(
     name: str = DEFAULT_BIORT, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
 ) -> BiortFilters:

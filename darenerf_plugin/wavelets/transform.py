@@ -1,9 +1,8 @@
 """Forward and inverse 2-D dual-tree complex wavelet transform (DTCWT) as pure, differentiable functions.
 
-Algorithm: Kingsbury's 2-D DTCWT exactly as the ``dtcwt`` NumPy package computes it (``dtcwt.numpy.Transform2d``;
-method-spec section 1): level 1 filters undecimated with a biorthogonal pair and q2c-packs each highpass band
-into two complex subbands; levels >= 2 use the quarter-shift pair with decimation and interleaved trees. Results
-match the reference to float64 rounding (tests/wavelets/test_dtcwt_oracle.py).
+Algorithm: Kingsbury's 2-D DTCWT exactly as the ``dtcwt`` NumPy package computes it (``dtcwt.numpy.Transform2d``):
+level 1 filters undecimated with a biorthogonal pair and q2c-packs each highpass band into two complex subbands;
+levels >= 2 use the quarter-shift pair with decimation and interleaved trees. Results match the reference to float64 rounding (tests/wavelets/test_dtcwt_oracle.py).
 
 Layout (pytorch_wavelets' ``o_dim=2, ri_dim=-1``): a highpass level is (N, C, 6, H', W', 2) with the orientations
 in the reference order (15, 45, 75, 105, 135, 165 degrees) and the last axis (real, imaginary).

@@ -51,3 +51,21 @@ def test_corrupt_file(tmp_path):
     (tmp_path / "config.json").write_text("{ not json")
     with pytest.raises(ConfigError, match="not valid JSON"):
         serialize.load_json(TrainConfig, tmp_path / "config.json")
+
+
+def test_an_unregistered_component_class_is_refused_when_the_config_is_written(tmp_path):
+    """A subclass config that no entry point registers could only be rebuilt as its base class: refused at once,
+    naming the field, instead of evaluating a different model later."""
+    import dataclasses
+
+    from darenerf_plugin.planes.dense import DensePlaneConfig
+
+    @dataclasses.dataclass
+    class UnregisteredPlanes(DensePlaneConfig):
+        """Not in any entry-point group."""
+
+    cfg = registry.method("tensorf").make_config("quick", default_scene_info("static"))
+    cfg.model.field.planes = UnregisteredPlanes()
+    with pytest.raises(ConfigError, match=r"config\.model\.field\.planes: .*UnregisteredPlanes is not registered"):
+        serialize.save_json(cfg, tmp_path / "config.json")
+    assert not (tmp_path / "config.json").exists()

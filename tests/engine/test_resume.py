@@ -19,9 +19,11 @@ ARGS = ["--max-steps", "14", "--checkpoint-every", "1", "--keep-checkpoints", "2
         "--model.grid.time-init", "4", "--model.grid.time-final", "6", "--eval-images", "1", "--log-every", "1"]
 
 
-def train_cmd(scene, out, method="darenerf-s", extra=()):
-    exe = Path(sys.executable).parent / "darenerf-train"
-    return [str(exe), method, "--data", str(scene), "--output-dir", str(out), *ARGS, *extra]
+def train_cmd(scene, out, method="darenerf-s", extra=(), nan_steps=()):
+    exe = [str(Path(sys.executable).parent / "darenerf-train")]
+    if nan_steps:  # the NaN-loss test hook is not a flag: a wrapper sets it
+        exe = [sys.executable, str(Path(__file__).with_name("nonfinite_train.py")), *map(str, nan_steps), "--"]
+    return [*exe, method, "--data", str(scene), "--output-dir", str(out), *ARGS, *extra]
 
 
 def _logged_step(run: Path) -> int:
@@ -95,7 +97,7 @@ def test_signal_saves_a_checkpoint_before_exiting(dynamic_scene, tmp_path, sig):
 
 def test_nonfinite_steps_are_skipped_and_too_many_stop_the_run(dynamic_scene, tmp_path):
     run = tmp_path / "skips"
-    cmd = train_cmd(dynamic_scene, run, method="hexplane", extra=["--inject-nonfinite-steps", "3", "6"])
+    cmd = train_cmd(dynamic_scene, run, method="hexplane", nan_steps=(3, 6))
     cmd[cmd.index("14")] = "8"
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -106,9 +108,8 @@ def test_nonfinite_steps_are_skipped_and_too_many_stop_the_run(dynamic_scene, tm
     assert 4 not in stepped and 7 not in stepped  # steps 3 and 6 (0-based) logged nothing
 
     run = tmp_path / "diverges"
-    cmd = train_cmd(dynamic_scene, run, method="hexplane",
-                    extra=["--inject-nonfinite-steps", "4", "5", "6", "--max-nonfinite-steps", "3",
-                           "--checkpoint-every", "2"])
+    cmd = train_cmd(dynamic_scene, run, method="hexplane", nan_steps=(4, 5, 6),
+                    extra=["--max-nonfinite-steps", "3", "--checkpoint-every", "2"])
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 3, proc.stderr
     assert "training diverged: 3 consecutive non-finite steps" in proc.stderr

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from darenerf_plugin import registry
-from darenerf_plugin.cli.train import build_config
+from darenerf_plugin.launch import build_config
 from darenerf_plugin.engine.trainer import Trainer
 from darenerf_plugin.models.radiance import RadianceModelConfig
 

@@ -25,7 +25,7 @@ from darenerf_plugin.eval.lpips import (
 DATA = Path(__file__).resolve().parents[1] / "data" / "lpips"
 
 # richzhang/PerceptualSimilarity imgs/: d(ex_ref, ex_p0), d(ex_ref, ex_p1). vgg matches the README's official
-# pytorch values 0.569 / 0.422; alex values as obtained with upstream lpips on the same weights (environment.md).
+# pytorch values 0.569 / 0.422; alex values as obtained with upstream lpips on the same weights.
 REFERENCE = {"alex": (0.7219, 0.1376), "vgg": (0.5686, 0.4217)}
 
 

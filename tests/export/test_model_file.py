@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 import torch
 
-from darenerf_plugin.cli.train import build_config
+from darenerf_plugin.launch import build_config
 from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine.loading import load_run
 from darenerf_plugin.engine.pipeline import Pipeline
 from darenerf_plugin.engine.trainer import Trainer
 from darenerf_plugin.errors import ConfigError
 from darenerf_plugin.export import ExportOptions, load_model_file, read_model_file, write_model_file
+from darenerf_plugin.engine.evaluate import evaluate_images
 from darenerf_plugin.export.evaluation import compressed_results
 from darenerf_plugin.export.model_file import MAGIC, PREAMBLE, decode_model, encode_model
 
@@ -125,11 +126,14 @@ def test_masked_run_round_trips_and_renders_like_the_fp32_model(masked_run, tmp_
     assert mf.state["occupancy.grid"].shape == (16, 16, 16) and mf.state["occupancy.grid"].dtype == torch.bool
     assert_round_trip(model, mf.header, mf.state)
 
-    # darenerf-eval's helper measures the reloaded model, then puts the fp32 parameters back
+    # darenerf-eval's helper measures the reloaded model (rendered again: 8-bit planes differ), then puts the
+    # fp32 parameters back
     before = {k: v.clone() for k, v in model.state_dict().items()}
-    res = compressed_results(loaded, tmp_path / "eval.drnf")
+    ref = evaluate_images(model, loaded.pipeline.datamanager, None, ("psnr",))
+    res = compressed_results(loaded, tmp_path / "eval.drnf", ref)
     assert res["model_bytes_compressed"] == (tmp_path / "eval.drnf").stat().st_size
     assert res["mask_kept_fraction"] == summary.kept_fraction and math.isfinite(res["psnr_compressed"])
+    assert res["compressed_rendered"] and res["psnr_compressed"] != ref.means()["psnr"]
     assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())
 
     # render: the fp32 model vs the model reloaded from 8-bit and from 16-bit files. The only difference is the
@@ -151,12 +155,37 @@ def test_export_and_eval_clis_report_size_kept_fraction_and_compressed_psnr(mask
     assert out == masked_run / "model.drnf" and out.stat().st_size > 0
     assert "kept 5" in capsys.readouterr().out  # "kept 5x.xx% of N coefficients"
 
-    eval_cli.main(eval_cli.EvalArgs(run=masked_run))  # --compressed auto: on for DaRe planes
+    exported = out.stat().st_size
+    out.unlink()
+
+    # without --compressed: DaReNeRF-S reports its compressed size (encoded in memory), writes no model file and
+    # renders nothing twice
+    eval_cli.main(eval_cli.EvalArgs(run=masked_run))
     r = json.loads((masked_run / "eval.json").read_text())["results"]
-    assert r["model_bytes_compressed"] == (masked_run / "model.drnf").stat().st_size
-    assert r["model_bytes_compressed"] < r["model_bytes_dense"]
+    assert not out.exists() and "psnr_compressed" not in r
+    assert r["model_bytes_compressed"] == exported < r["model_bytes_dense"]
+    assert 0.45 < r["mask_kept_fraction"] < 0.55
+
+    eval_cli.main(eval_cli.EvalArgs(run=masked_run, compressed=True))
+    r = json.loads((masked_run / "eval.json").read_text())["results"]
+    assert r["model_bytes_compressed"] == out.stat().st_size == exported
     assert 0.45 < r["mask_kept_fraction"] < 0.55
     assert math.isfinite(r["psnr_compressed"]) and abs(r["psnr_compressed"] - r["psnr"]) < 0.05
+
+
+def test_compressed_model_with_identical_planes_is_not_rendered_again(masked_run, tmp_path, monkeypatch):
+    """Where the rebuilt model decodes to the same planes as the fp32 one, its PSNR is the fp32 evaluation's."""
+    from darenerf_plugin.export import evaluation as export_eval
+
+    loaded = load_run(masked_run, device="cpu")
+    model = loaded.pipeline.model
+    ref = evaluate_images(model, loaded.pipeline.datamanager, None, ("psnr",))
+    lossless = {k: v.clone() for k, v in model.state_dict().items()}
+    monkeypatch.setattr(export_eval, "decode_model", lambda data, source: ({}, lossless))
+    renders = []
+    monkeypatch.setattr(export_eval, "evaluate_images", lambda *a, **k: renders.append(1))
+    res = compressed_results(loaded, tmp_path / "m.drnf", ref)
+    assert not renders and not res["compressed_rendered"] and res["psnr_compressed"] == ref.means()["psnr"]
 
 
 # ----------------------------------------------------------------------------------------------- other planes

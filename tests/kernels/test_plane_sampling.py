@@ -69,3 +69,40 @@ def test_fused_pairs_equal_the_product_of_samples(backend):
     cot = torch.randn(ref.shape, generator=g, dtype=torch.float64)
     for x, y in zip(torch.autograd.grad(out, a + b, cot), torch.autograd.grad(ref, a + b, cot)):
         torch.testing.assert_close(x, y, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("pairs", [False, True])
+def test_nan_coordinates_give_nan_features_equal_to_the_reference_twin(pairs):
+    """A NaN coordinate has a defined result in both backends: NaN features for that point (and NaN gradient on
+    the texels it reads), never a read outside the table; every other point is unaffected."""
+    from darenerf_plugin.kernels.plane_sampling import sample_plane_pairs, sample_planes_at
+
+    if not native.available():
+        pytest.skip("native kernel not buildable here")
+    g = torch.Generator().manual_seed(3)
+    planes = [torch.randn(1, 4, h, w, generator=g, dtype=torch.float64, requires_grad=True)
+              for h, w in ((6, 5), (3, 7), (4, 1), (5, 2))]
+    pts = torch.rand(64, 4, generator=g, dtype=torch.float64) * 2 - 1
+    nan = float("nan")
+    pts[3, 0] = pts[10, 1] = pts[20, 3] = nan
+    pts[30, :] = nan
+    pts[40, 0], pts[41, 1] = float("inf"), -float("inf")  # infinities clamp to the border, as grid_sample
+    axes_a, axes_b = [(0, 1), (1, 2)], [(3, 2), (3, 0)]
+
+    def run(backend):
+        if pairs:
+            return sample_plane_pairs(planes[:2], planes[2:], pts, axes_a, axes_b, backend=backend)
+        return sample_planes_at(planes, pts, axes_a + axes_b, backend=backend)
+
+    out = {b: run(b) for b in ("native", "embedding_bag")}
+    torch.testing.assert_close(out["native"], out["embedding_bag"], atol=1e-12, rtol=0, equal_nan=True)
+    for k, (a, b) in enumerate(axes_a + axes_b) if not pairs else []:
+        bad = torch.isnan(pts[:, a]) | torch.isnan(pts[:, b])
+        assert bool(torch.isnan(out["native"][k][bad]).all()) and not bool(torch.isnan(out["native"][k][~bad]).any())
+        ref = sample_plane_reference(planes[k], pts[~bad][:, [a, b]])
+        torch.testing.assert_close(out["native"][k][~bad], ref, atol=1e-12, rtol=0)
+    cot = torch.randn(out["native"].shape, generator=g, dtype=torch.float64)
+    grads = {b: torch.autograd.grad(v, planes, cot) for b, v in out.items()}
+    for x, y in zip(grads["native"], grads["embedding_bag"]):
+        torch.testing.assert_close(x, y, atol=1e-12, rtol=0, equal_nan=True)
+    assert any(bool(torch.isnan(x).any()) for x in grads["native"])  # the NaN reached the texels it read

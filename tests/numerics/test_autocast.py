@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-requires_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+from tests.conftest import requires_cuda
 
 KINDS = {
     "dense-static": dict(planes="dense"),

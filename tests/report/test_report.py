@@ -183,15 +183,10 @@ def test_max_steps_before_the_budget_ends_the_variant(tmp_path_factory):
     (entry,) = report["variants"]
     assert entry["stop_reason"] == "max_steps" and entry["timing"]["steps"] == 4
     assert [e["step"] for e in entry["evaluations"]] == [2, 4] and entry["evaluations"][-1]["final"]
-    # the compressed size comes from darenerf_plugin.export when it is there (first evaluation: to measure its
-    # cost; final: the number); both evaluations checkpoint (the first one measures the cost of a checkpoint)
-    try:
-        from darenerf_plugin.export import write_model_file  # noqa: F401
-    except ImportError:
-        assert all(e["compressed_bytes"] is None and e["compressed_error"] for e in entry["evaluations"])
-    else:
-        assert all(0 < e["compressed_bytes"] < e["dense_bytes"] and e["compressed_error"] is None
-                   for e in entry["evaluations"])
+    # the compressed size is the model file's (first evaluation: to measure its cost; final: the number); both
+    # evaluations checkpoint (the first one measures the cost of a checkpoint)
+    assert all(0 < e["compressed_bytes"] < e["dense_bytes"] and e["compressed_error"] is None
+               for e in entry["evaluations"])
     assert all(e["checkpoint"] for e in entry["evaluations"])
     md = (out / render.MD_FILE).read_text()
     assert "†" in md and "budget not reached" in md
@@ -212,7 +207,7 @@ def _configs(mode, scene_path, values=None, methods=None):
     import copy
 
     from darenerf_plugin.report.edits import apply_all
-    from darenerf_plugin.report.modes import scene_info
+    from darenerf_plugin.launch import scene_info
 
     ctx = ModeContext(scene_info(scene_path), "quick", methods, parse_values(mode, values))
     out = []
@@ -225,7 +220,7 @@ def _configs(mode, scene_path, values=None, methods=None):
 
 
 def _names(mode, scene_path, methods=None):
-    from darenerf_plugin.report.modes import scene_info
+    from darenerf_plugin.launch import scene_info
 
     return [v.name for v in build_variants(mode, ModeContext(scene_info(scene_path), "quick", methods, None))]
 

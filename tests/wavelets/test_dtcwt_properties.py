@@ -25,6 +25,7 @@ from darenerf_plugin.wavelets import (
     highpass_shapes,
 )
 from darenerf_plugin.wavelets import lowlevel
+from tests.conftest import requires_cuda
 
 
 def rel(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -439,8 +440,7 @@ def test_docstring_examples(module: str) -> None:
 # ---------------------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.cuda
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@requires_cuda
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16])
 def test_cuda_matches_cpu(dtype: torch.dtype) -> None:
     x = torch.randn(2, 5, 30, 26, dtype=torch.float64)

@@ -1,0 +1,113 @@
+"""From a method name and a command line to a run config: the core every front end shares.
+
+``darenerf-train`` parses its arguments with this module, and so do ``darenerf-report`` (one config per
+variant) and the benchmarks; nothing here prints or exits (as nerfstudio's ``configs/method_configs.py`` sits
+under ``scripts/train.py``). Errors are :class:`~darenerf_plugin.errors.UserError` subclasses; the CLI turns them
+into one line and exit status 2.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import tyro
+
+from darenerf_plugin import registry
+from darenerf_plugin.data.scene import SceneInfo, default_scene_info
+from darenerf_plugin.engine.train_config import TrainConfig
+from darenerf_plugin.errors import ConfigError, MethodSceneMismatch
+
+TRAIN_PROG = "darenerf-train"
+
+
+def option_value(argv: list[str], name: str) -> str | None:
+    """Value of ``--name VALUE`` / ``--name=VALUE`` in ``argv`` (argv is left unchanged, for tyro)."""
+    for i, a in enumerate(argv):
+        if a == name and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith(name + "="):
+            return a.split("=", 1)[1]
+    return None
+
+
+def detect_dataparser(data: Path, name: str | None) -> tuple[str, registry.DataParserSpecification]:
+    """The dataparser for a folder: the named one, or the first (by priority) whose detector accepts the folder."""
+    parsers = registry.dataparsers()
+    if name and name != "auto":
+        if name not in parsers:
+            raise ConfigError(f"unknown dataparser {name!r}; registered: {', '.join(sorted(parsers)) or 'none'}")
+        return name, parsers[name]
+    if not data.exists():
+        raise ConfigError(f"{data}: dataset folder does not exist")
+    if not data.is_dir():
+        raise ConfigError(f"{data}: not a folder")
+    for pname, spec in sorted(parsers.items(), key=lambda kv: -kv[1].priority):
+        try:
+            if spec.detect(data):
+                return pname, spec
+        except Exception as exc:  # a plugin's detector must not break detection for the others
+            warnings.warn(f"dataparser {pname!r} detector failed on {data}: {exc}", registry.PluginWarning)
+    raise ConfigError(f"{data}: no registered dataparser recognises this folder "
+                      f"(registered: {', '.join(sorted(parsers))}); name one with --format")
+
+
+def scene_info(data: Path, fmt: str | None = None) -> SceneInfo:
+    """The :class:`SceneInfo` of a dataset folder, read by its detected (or named) dataparser."""
+    _, spec = detect_dataparser(Path(data), fmt)
+    return spec.config(data=Path(data)).setup().scene_info()
+
+
+def method_spec(method: str) -> registry.MethodSpecification:
+    spec = registry.method(method)
+    if spec is None:
+        known = ", ".join(registry.names(registry.METHOD_GROUP))
+        raise ConfigError(f"unknown method {method!r}; registered methods: {known}")
+    return spec
+
+
+def build_config(method: str, argv: list[str]) -> TrainConfig:
+    """Parse a training command line (everything after the method name) into a :class:`TrainConfig`.
+
+    The dataset folder is read first (``--data``, ``--format``): the method's preset is made for that scene's
+    properties (``MethodSpecification.make_config``), and tyro then applies the remaining flags over it.
+    """
+    spec = method_spec(method)
+    data_arg = option_value(argv, "--data")
+    preset = option_value(argv, "--preset") or "quick"
+    fmt = option_value(argv, "--format")
+    if preset not in ("quick", "paper"):
+        raise ConfigError(f"--preset must be quick or paper, got {preset!r}")
+    wants_help = any(a in ("-h", "--help") for a in argv)
+    if data_arg is None and not wants_help:
+        raise ConfigError("--data DIR is required (the dataset folder)")
+    if data_arg is not None:
+        data = Path(data_arg).expanduser().resolve()
+        _, pspec = detect_dataparser(data, fmt)
+        parser_cfg = pspec.config(data=data)
+        scene: SceneInfo = parser_cfg.setup().scene_info()
+        if scene.kind not in spec.scene_kinds:
+            alt = spec.alternatives.get(scene.kind)
+            hint = f"; use {alt}" if alt else ""
+            raise MethodSceneMismatch(f"{method} trains {'/'.join(spec.scene_kinds)} scenes but {data} is a "
+                                      f"{scene.kind} scene{hint}")
+    else:
+        data, parser_cfg, scene = Path("."), None, default_scene_info(spec.scene_kinds[-1])
+    cfg = spec.make_config(preset, scene)
+    cfg.method_name = method
+    cfg.data = data
+    if parser_cfg is not None:
+        cfg.dataparser = parser_cfg
+    # CascadeSubcommandArgs: a subcommand (model.field.planes:dare) may come anywhere among the other flags, and
+    # the flags of the method's own plane type select it without naming it
+    cfg = tyro.cli(type(cfg), default=cfg, args=argv, prog=f"{TRAIN_PROG} {method}", description=spec.description,
+                   config=(tyro.conf.CascadeSubcommandArgs,))
+    cfg.data = data  # the resolved folder the dataparser was detected on (tyro re-parsed the raw string)
+    cfg.dataparser.data = data
+    if cfg.output_dir is not None:
+        cfg.output_dir = Path(cfg.output_dir).expanduser().resolve()
+    if cfg.max_steps < 1:
+        raise ConfigError(f"--max-steps must be >= 1, got {cfg.max_steps}")
+    if cfg.checkpoint_every < 1:
+        raise ConfigError(f"--checkpoint-every must be >= 1, got {cfg.checkpoint_every}")
+    return cfg
