@@ -1,7 +1,5 @@
 """Ray batches passed from the datamanager to the model."""
 
-from __future__ import annotations
-
 import dataclasses
 
 import torch

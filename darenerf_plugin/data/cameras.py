@@ -1,7 +1,5 @@
 """Camera batches (camera-to-world in OpenGL axes, pinhole intrinsics, optional distortion and times)."""
 
-from __future__ import annotations
-
 import dataclasses
 
 import torch

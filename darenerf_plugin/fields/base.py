@@ -1,7 +1,5 @@
 """The field interface: density and colour at normalised points, plus the hooks the pipeline calls."""
 
-from __future__ import annotations
-
 import abc
 import dataclasses
 from typing import Any

@@ -1,7 +1,5 @@
 """The colour decoder of TensoRF / HexPlane: a 3-layer MLP on features, view direction and their encodings."""
 
-from __future__ import annotations
-
 import dataclasses
 
 import torch

@@ -23,8 +23,6 @@ one) live in one parameterisation, so they are decoded together, once per step. 
 signal has no 2-D wavelet transform; DaReNeRF's static variant keeps TensoRF's lines).
 """
 
-from __future__ import annotations
-
 import dataclasses
 from typing import Annotated, Any, Literal, Union
 

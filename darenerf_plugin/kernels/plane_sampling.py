@@ -15,8 +15,6 @@ Coordinates are in [-1, 1]; the first coordinate indexes the width (last) axis, 
 grid_sample. With align_corners=True, -1 and 1 fall on the centres of the first and last texels.
 """
 
-from __future__ import annotations
-
 import torch
 import torch.nn.functional as F
 from typing import Literal

@@ -1,7 +1,5 @@
 """Ray geometry: pixel rays, lens undistortion, ray/box clipping and the NDC warp (pure tensor functions)."""
 
-from __future__ import annotations
-
 import torch
 from jaxtyping import Bool, Float
 from torch import Tensor

@@ -1,7 +1,5 @@
 """Sample placement along rays (pure tensor functions)."""
 
-from __future__ import annotations
-
 import torch
 from jaxtyping import Bool, Float
 from torch import Tensor

@@ -1,7 +1,5 @@
 """Volume rendering (pure tensor functions)."""
 
-from __future__ import annotations
-
 import torch
 from jaxtyping import Float
 from torch import Tensor

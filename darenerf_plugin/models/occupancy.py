@@ -6,8 +6,6 @@ Following TensoRF's ``updateAlphaMask`` and HexPlane's emptiness voxels: evaluat
 apchenstu/TensoRF#60): the previous grid is kept.
 """
 
-from __future__ import annotations
-
 from typing import Callable
 
 import torch

@@ -7,7 +7,7 @@ import dataclasses
 
 import pytest
 
-from darenerf_plugin.cli.train import build_config
+from darenerf_plugin.launch import build_config
 from darenerf_plugin.engine.trainer import Trainer
 
 STEPS = 8
