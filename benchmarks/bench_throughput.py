@@ -52,6 +52,7 @@ from typing import Any, Callable, Iterator
 import torch
 
 import benchlib
+from darenerf_plugin.utils.sizes import parameter_bytes
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO / "scenes" / "twister"
@@ -114,10 +115,6 @@ def plane_shapes(tr: Any) -> list[tuple[int, ...]]:
         return [tuple(p.shape) for p in tr.model.field.planes.planes()]
 
 
-def model_bytes(tr: Any) -> int:
-    return sum(p.numel() * p.element_size() for p in tr.model.parameters())
-
-
 def baseline_pairs(methods: list[str], scene: Any) -> list[tuple[str, str]]:
     from darenerf_plugin.report.modes import baseline_for
 
@@ -177,7 +174,7 @@ def run_throughput(methods: list[str], data: Path, case: Case, args: argparse.Na
             "render_rays_per_s_cached": n_rays / rs["median"],
             "decode": ds, "render_rays_per_s_uncached": n_rays / (rs["median"] + ds["median"]),
             "peak_memory_bytes": peaks[m].peak, "memory_before_bytes": peaks[m].start,
-            "model_bytes": model_bytes(tr), "plane_shapes": plane_shapes(tr),
+            "model_bytes": parameter_bytes(tr.model), "plane_shapes": plane_shapes(tr),
         }
     ratios = []
     for dare, base in baseline_pairs(methods, scene):

@@ -24,7 +24,8 @@ import dataclasses
 import functools
 import warnings
 from importlib import metadata
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # pragma: no cover
     from darenerf_plugin.data.scene import SceneInfo

@@ -6,7 +6,7 @@ import contextlib
 import sys
 import warnings
 from pathlib import Path
-from typing import Iterator
+from collections.abc import Iterator
 
 from darenerf_plugin import registry
 from darenerf_plugin.errors import ConfigError, UserError

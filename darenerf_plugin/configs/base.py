@@ -11,7 +11,8 @@ Each field carries a docstring on the line below it: tyro turns those into ``--h
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, ClassVar, TypeVar
+from collections.abc import Callable
+from typing import Any, ClassVar, TypeVar
 
 T = TypeVar("T")
 

@@ -51,7 +51,8 @@ times): O(n log(HW)), no multinomial over the billions of pixels of a real captu
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Iterable, Iterator, Literal
+from collections.abc import Callable, Iterable, Iterator
+from typing import Literal
 
 import numpy as np
 import torch

@@ -23,7 +23,8 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Callable, IO, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import IO
 
 import numpy as np
 

@@ -8,7 +8,8 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 from darenerf_plugin.utils.io import atomic_write_text
 

@@ -17,7 +17,7 @@ What is stored (following MWN's ``compress.py``; paper tables S3-S6 count "8-bit
 
 Quantisation is post-training: the model trains in fp32 and is quantised when the file is written, so the file's
 PSNR can be below the trained model's (``darenerf-eval`` measures both). The paper's "8-bit*" rows do not say
-whether they used quantisation-aware training (method-spec, open question 7); training with the quantiser in the
+whether they used quantisation-aware training; training with the quantiser in the
 loop is not implemented.
 
 Mask logits are not stored: they are rebuilt as +1 (kept) / -1 (pruned), which the straight-through mask turns

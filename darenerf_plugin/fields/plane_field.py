@@ -29,7 +29,6 @@ from typing import Annotated, Any, Literal, Union
 import torch
 import tyro
 import torch.nn.functional as F
-from jaxtyping import Float
 from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import builds

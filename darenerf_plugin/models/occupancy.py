@@ -6,7 +6,7 @@ Following TensoRF's ``updateAlphaMask`` and HexPlane's emptiness voxels: evaluat
 apchenstu/TensoRF#60): the previous grid is kept.
 """
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F

@@ -15,7 +15,8 @@ Sizes:
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from darenerf_plugin.engine.evaluate import ImageEvaluation, evaluate_images, paper_lpips_net
 from darenerf_plugin.eval.lpips import lpips_available

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from darenerf_plugin import registry
 from darenerf_plugin.data.scene import SceneInfo

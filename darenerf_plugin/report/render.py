@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from darenerf_plugin.report import seeds
 from darenerf_plugin.utils.io import atomic_write, atomic_write_text

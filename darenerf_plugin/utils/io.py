@@ -5,7 +5,8 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable, IO
+from collections.abc import Callable
+from typing import IO
 
 from darenerf_plugin.errors import DataError
 

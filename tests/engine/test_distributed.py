@@ -67,7 +67,7 @@ def two_rank_run(scene, tmp_path_factory) -> Path:
 def _reference(scene: Path, out: Path, world: int) -> dict[str, torch.Tensor]:
     """One process, batch B, whose rays and jitter are those the ``world`` ranks draw (their B/world shares in
     rank order, trained as ``world`` passes of accumulated gradients)."""
-    from darenerf_plugin.cli.train import build_config
+    from darenerf_plugin.launch import build_config
     from darenerf_plugin.data.batch import RayBatch
     from darenerf_plugin.engine.trainer import Trainer
 

@@ -1,5 +1,5 @@
 """The learning-rate schedule through a real training run: TensoRF restarts its decay at each upsampling
-(lr_upsample_reset), HexPlane keeps following the global decay (method-spec 4.2)."""
+(lr_upsample_reset), HexPlane keeps following the global decay."""
 
 from __future__ import annotations
 

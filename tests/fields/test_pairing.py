@@ -1,6 +1,6 @@
 """The plane pairing and the renderer's distance scale, pinned by fields whose signal lives on one pair only.
 
-HexPlane pairs XY.ZT, XZ.YT, YZ.XT; TensoRF VM pairs XY.Z, XZ.Y, YZ.X (method-spec 2.1 / 2.4). Planes are filled
+HexPlane pairs XY.ZT, XZ.YT, YZ.XT; TensoRF VM pairs XY.Z, XZ.Y, YZ.X (upstream matMode / vecMode). Planes are filled
 with affine functions of their normalised coordinates, which bilinear interpolation with align_corners=True
 reproduces exactly, so the density of a one-pair field is a known product at every point. A wrong pairing, a
 swapped width / height axis, or time on the wrong axis of a spatio-temporal plane changes the product.
