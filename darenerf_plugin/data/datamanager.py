@@ -174,6 +174,11 @@ class DataManager:
             self.notes.append(("pixel sampler", self.sampler.describe(), ""))
         self.generator = torch.Generator().manual_seed(0)
 
+    def prepare(self) -> None:
+        """Precompute what the training sampler needs (importance weights), so it is not counted as training."""
+        if self.sampler is not None:
+            self.sampler.prepare()
+
     def seed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
 

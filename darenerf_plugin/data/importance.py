@@ -51,6 +51,7 @@ times): O(n log(HW)), no multinomial over the billions of pixels of a real captu
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import Literal
 
@@ -144,13 +145,48 @@ def row_cumulative(w: np.ndarray) -> np.ndarray:
     return np.cumsum(w, axis=-1, dtype=np.float64).astype(CUM_DTYPE)
 
 
-def _isg_frames(frames: np.ndarray, median: np.ndarray, gamma: float, block: int) -> Iterator[np.ndarray]:
-    for t in range(frames.shape[0]):
-        yield row_cumulative(block_sum(isg_frame(frames[t], median, gamma), block))[None]
+def _kernels():
+    """The compiled weight kernels (kernels/importance_cpu.cpp: fused per row, all cores), or None: NumPy twins."""
+    from darenerf_plugin.kernels import native
+
+    return native.load()
+
+
+def _tensor(a: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(a))
+
+
+def median_image(frames: np.ndarray, budget: int) -> np.ndarray:
+    """:func:`temporal_median` of a camera, by the compiled kernel when there is one (row tiles within budget)."""
+    mod = _kernels()
+    if mod is None:
+        return temporal_median(frames, budget)
+    t, h, w, c = frames.shape
+    out = np.empty((h, w, c), np.uint8)
+    step = rows_per_chunk(t, w, c, budget)
+    for r in range(0, h, step):
+        out[r:r + step] = mod.temporal_median_u8(_tensor(frames[:, r:r + step])).numpy()
+    return out
+
+
+def _isg_frames(frames: np.ndarray, median: np.ndarray, gamma: float, block: int,
+                budget: int = 64 << 20) -> Iterator[np.ndarray]:
+    mod = _kernels()
+    if mod is None:
+        for t in range(frames.shape[0]):
+            yield row_cumulative(block_sum(isg_frame(frames[t], median, gamma), block))[None]
+        return
+    t_all, h, w, c = frames.shape
+    t_step = max(1, min(t_all, budget // (h * w * (c + 4))))  # uint8 frames + float32 weights within the budget
+    med = _tensor(median)
+    for t0 in range(0, t_all, t_step):
+        out = mod.isg_weights(_tensor(frames[t0:t0 + t_step]), med, float(gamma), block == 1).numpy()
+        yield out if block == 1 else row_cumulative(block_sum(out, block))
 
 
 def _ist_frames(frames: np.ndarray, shift: int, alpha: float, block: int, budget: int) -> Iterator[np.ndarray]:
     """IST weights frame chunk by frame chunk; each chunk is computed in row tiles holding its +-shift halo."""
+    mod = _kernels()
     t_all, h, w, c = frames.shape
     t_step = max(1, min(t_all, budget // (h * w * 4)))  # the float32 output chunk stays within the budget
     rows = rows_per_chunk(t_step + 2 * shift, w, c, budget)
@@ -161,8 +197,12 @@ def _ist_frames(frames: np.ndarray, shift: int, alpha: float, block: int, budget
         for r in range(0, h, rows):
             tile = np.asarray(frames[lo:hi, r:r + rows])
             # windows clipped to the tile equal windows clipped to the clip: the tile spans t0-S .. t1+S
-            out[:, r:r + rows] = ist_tile(tile, shift, alpha)[t0 - lo: t1 - lo]
-        yield row_cumulative(block_sum(out, block))
+            if mod is not None:  # whole rows are in the tile: the kernel also forms the running row sums
+                out[:, r:r + rows] = mod.ist_weights(_tensor(tile), shift, float(alpha), t0 - lo, t1 - lo,
+                                                     block == 1).numpy()
+            else:
+                out[:, r:r + rows] = ist_tile(tile, shift, alpha)[t0 - lo: t1 - lo]
+        yield out if (mod is not None and block == 1) else row_cumulative(block_sum(out, block))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,8 +238,38 @@ def _tap_totals(chunks: Iterable[np.ndarray], totals: list[np.ndarray]) -> Itera
         yield chunk
 
 
+class WeightProgress:
+    """Progress of the weight precompute on stderr: one line per camera at most every ``every`` seconds, with the
+    time so far and an estimate of the time left (from the cameras done so far)."""
+
+    def __init__(self, label: str, total: int, every: float = 10.0, stream=None):
+        import sys
+
+        self.label, self.total, self.every = label, total, every
+        self.stream = stream if stream is not None else sys.stderr
+        self.t0 = time.perf_counter()
+        self.last = -float("inf")
+        self.done = 0
+
+    def step(self) -> None:
+        self.done += 1
+        now = time.perf_counter()
+        if now - self.last < self.every and self.done < self.total:
+            return
+        self.last = now
+        spent = now - self.t0
+        left = spent / self.done * (self.total - self.done)
+        tail = f", about {_minutes(left)} left" if self.done < self.total else ""
+        print(f"[darenerf] importance weights {self.label}: camera {self.done}/{self.total}, {_minutes(spent)}"
+              f"{tail}", file=self.stream, flush=True)
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.1f} min"
+
+
 def build_table(cams: list[CameraFrames], kind: Literal["isg", "ist"], params: dict, block: int,
-                budget: int) -> WeightTable:
+                budget: int, progress: WeightProgress | None = None) -> WeightTable:
     """Compute (or load from the cache) one kind of weights for every camera, one camera at a time.
 
     Each camera's frames are read through a private memory map dropped after that camera, so the pages a pass
@@ -215,8 +285,8 @@ def build_table(cams: list[CameraFrames], kind: Literal["isg", "ist"], params: d
         tapped: list[np.ndarray] = []
         if kind == "isg":
             median = np.array(derived_cache(cam, "median", {"rule": "lower"}, (1, h, w, 3), np.uint8,
-                                            lambda: [temporal_median(frames, budget)[None]])[0])
-            weights = _isg_frames(frames, median, params["gamma"], block)
+                                            lambda: [median_image(frames, budget)[None]])[0])
+            weights = _isg_frames(frames, median, params["gamma"], block, budget)
         else:
             weights = _ist_frames(frames, params["shift"], params["alpha"], block, budget)
         # generators: nothing is computed unless derived_cache finds no complete file
@@ -226,6 +296,8 @@ def build_table(cams: list[CameraFrames], kind: Literal["isg", "ist"], params: d
         cums.append(cum)
         rows.append(np.array(totals))
         del frames, totals
+        if progress is not None:
+            progress.step()
     row_totals = np.concatenate(rows)
     return WeightTable(row_cum=cums, frame_row_cum=np.cumsum(row_totals, axis=1),
                        frame_totals=row_totals.sum(axis=1))
@@ -334,7 +406,9 @@ class HierarchicalSampler(PixelSampler):
                 continue  # a stage the run never reaches (stage 3 is also the fallback past max_steps)
             name = f"{kind}{sorted(params.items())}"
             if name not in tables:
-                tables[name] = build_table(cams, kind, params, b, budget)  # type: ignore[arg-type]
+                label = f"{kind.upper()} ({', '.join(f'{k} {v}' for k, v in sorted(params.items()))})"
+                tables[name] = build_table(cams, kind, params, b, budget,  # type: ignore[arg-type]
+                                           WeightProgress(label, len(cams)))
             table = tables[name]
             totals = table.frame_totals if mask is None else np.where(mask, table.frame_totals, 0.0)
             self.stages[s] = (table, mask)

@@ -44,6 +44,10 @@ class PixelSampler(abc.ABC):
     def sample(self, n: int, step: int, generator: torch.Generator) -> Tensor:
         """``n`` flat pixel indices (int64, CPU) for training step ``step``."""
 
+    def prepare(self) -> None:
+        """Compute what sampling needs before the first batch (e.g. importance weights); the trainer calls it
+        before the training clock starts. Default: nothing."""
+
     def describe(self) -> str:
         return type(self).__name__
 

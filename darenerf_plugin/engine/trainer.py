@@ -68,8 +68,9 @@ class Trainer:
         # whatever the number of processes
         self.rank_batch = config.datamanager.batch_size // world
         torch.manual_seed(config.seed)  # plane initialisation draws from the global generator
-        # rank 0 first: it writes shared caches (importance weights) once and reports a bad input once
-        self.pipeline = ddp.main_first(self.dist, lambda: Pipeline(config, self.device, training=True))
+        # rank 0 first: it writes shared caches (importance weights) once and reports a bad input once; the
+        # sampler's precompute runs here, before the training clock starts
+        self.pipeline = ddp.main_first(self.dist, lambda: _built(Pipeline(config, self.device, training=True)))
         self.model = self.pipeline.model
         self.datamanager = self.pipeline.datamanager
         self.datamanager.seed(config.seed + 1)
@@ -373,6 +374,11 @@ class Trainer:
             self.logger.scalars(self.step, self.train_seconds, {"test_psnr": final, "final": 1.0})
         self.logger.close()
         return self.run_dir
+
+
+def _built(pipeline: Pipeline) -> Pipeline:
+    pipeline.datamanager.prepare()
+    return pipeline
 
 
 @contextlib.contextmanager

@@ -1,5 +1,5 @@
-"""The optional compiled CPU kernels: bilinear plane sampling (bilinear_cpu.cpp) and the level-1 DTCWT
-(dtcwt_cpu.cpp); each file says why it exists.
+"""The optional compiled CPU kernels: bilinear plane sampling (bilinear_cpu.cpp), the level-1 DTCWT
+(dtcwt_cpu.cpp) and the video importance weights (importance_cpu.cpp); each file says why it exists.
 
 It is compiled on first use with ``torch.utils.cpp_extension.load_inline`` (needs a C++ compiler and ninja;
 about 30 s on 2 cores, then cached under ``$TORCH_EXTENSIONS_DIR``). If compilation is impossible the caller
@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-_SOURCES = [Path(__file__).with_name(n) for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp")]
+_SOURCES = [Path(__file__).with_name(n) for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp")]
 
 
 def _ninja_on_path() -> None:
@@ -73,7 +73,8 @@ def load() -> Any | None:
             name=f"darenerf_planes_cpu_{digest}",
             cpp_sources=[src],
             functions=["plane_sample", "plane_sample_backward", "plane_pair_sample", "plane_pair_sample_backward",
-                       "dtcwt_l1_analysis", "dtcwt_l1_synthesis"],
+                       "dtcwt_l1_analysis", "dtcwt_l1_synthesis", "temporal_median_u8", "isg_weights",
+                       "ist_weights"],
             extra_cflags=cflags,
             extra_ldflags=["-fopenmp"],
             verbose=False,

@@ -140,8 +140,13 @@ def test_weights_cached_beside_frames_and_reused(tmp_path, monkeypatch):
     med.partition((6 - 1) // 2, axis=0)
     np.testing.assert_allclose(isg[4], imp.isg_frame(clips[1][4], med[(6 - 1) // 2], 0.05), rtol=1e-5, atol=2e-6)
 
-    for name in ("isg_frame", "ist_tile", "temporal_median"):
-        monkeypatch.setattr(imp, name, lambda *a, **k: (_ for _ in ()).throw(AssertionError("recomputed")))
+    import types
+
+    recompute = lambda *a, **k: (_ for _ in ()).throw(AssertionError("recomputed"))  # noqa: E731
+    for name in ("isg_frame", "ist_tile", "temporal_median"):  # the NumPy twins and the compiled kernels
+        monkeypatch.setattr(imp, name, recompute)
+    monkeypatch.setattr(imp, "_kernels", lambda: types.SimpleNamespace(
+        temporal_median_u8=recompute, isg_weights=recompute, ist_weights=recompute))
     again = sampler(reopened(src), isg_gamma_stage1=0.02, isg_gamma_stage2=0.05)
     again.prepare()
     np.testing.assert_array_equal(again.stages[1][0].weights(1), isg)
@@ -264,3 +269,56 @@ def test_bisect_right_matches_searchsorted():
     got = imp.bisect_right(lambda i: cum[rows, i], target, 37)
     expected = [min(np.searchsorted(c, v, side="right"), 36) for c, v in zip(cum, target)]
     np.testing.assert_array_equal(got, expected)
+
+
+# ------------------------------------------------------------------------------------------------ compiled kernels
+def _clip(seed: int = 3, t: int = 37, h: int = 9, w: int = 11) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = rng.integers(0, 256, (t, h, w, 3), dtype=np.uint8)
+    x[:, 2:5, 3:7] = x[:1, 2:5, 3:7]  # a still patch: ISG 0 there, IST at its floor
+    return x
+
+
+@pytest.mark.parametrize("block", [1, 2])
+def test_compiled_weights_equal_the_numpy_twins(block, monkeypatch):
+    from darenerf_plugin.kernels import native
+
+    if native.load() is None:
+        pytest.skip("no C++ toolchain: the NumPy twins are the only path")
+    x = _clip()
+    budget = 9 * 11 * 3 * 5  # tiny tiles: chunk and halo boundaries inside the clip
+    med = imp.median_image(x, budget)
+    isg = np.concatenate(list(imp._isg_frames(x, med, 0.02, block, budget)))
+    ist = np.concatenate(list(imp._ist_frames(x, 4, 0.2, block, budget)))
+    monkeypatch.setattr(imp, "_kernels", lambda: None)
+    np.testing.assert_array_equal(med, imp.temporal_median(x, budget))
+    np.testing.assert_array_equal(isg, np.concatenate(list(imp._isg_frames(x, med, 0.02, block, budget))))
+    np.testing.assert_array_equal(ist, np.concatenate(list(imp._ist_frames(x, 4, 0.2, block, budget))))
+    # and the twins are the formulas: frame 5's IST by brute force over the clipped +-4 window
+    t = 5
+    diff = np.max([np.abs(x[t].astype(int) - x[s].astype(int)) for s in range(1, 10)], axis=0)
+    brute = np.maximum(diff.mean(-1) / 255.0, 0.2)
+    if block == 1:  # stored as running sums along rows
+        np.testing.assert_allclose(np.diff(ist[t], axis=-1, prepend=0.0), brute, atol=1e-5)
+
+
+def test_compiled_median_of_an_even_clip_is_the_lower_median():
+    from darenerf_plugin.kernels import native
+
+    if native.load() is None:
+        pytest.skip("no C++ toolchain")
+    x = _clip(t=8)
+    np.testing.assert_array_equal(imp.median_image(x, 1 << 20), np.sort(x, axis=0)[3])
+
+
+def test_weight_progress_reports_time_left():
+    import io
+
+    out = io.StringIO()
+    p = imp.WeightProgress("ISG (gamma 0.02)", total=4, every=0.0, stream=out)
+    p.t0 -= 30.0  # as if the first camera took 30 s
+    p.step()
+    line = out.getvalue().strip()
+    assert line.startswith("[darenerf] importance weights ISG (gamma 0.02): camera 1/4, 30 s")
+    left = float(line.split("about ")[1].split(" min")[0])
+    assert 1.4 <= left <= 1.6  # 3 cameras at 30 s each
