@@ -103,6 +103,26 @@ def dynamic_scene(tmp_path: Path) -> Path:
     return write_blender_scene(tmp_path / "dynamic_scene", dynamic=True)
 
 
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory) -> Path:
+    """A dynamic ball scene trained 30 steps on a 16^3 HexPlane (about 10 s): enough for a visible, time-varying
+    render."""
+    import dataclasses
+
+    from darenerf_plugin.cli.train import build_config
+    from darenerf_plugin.engine.trainer import Trainer
+
+    root = tmp_path_factory.mktemp("tiny_run")
+    scene = write_blender_scene(root / "scene", dynamic=True, size=16)
+    cfg = build_config("hexplane", ["--data", str(scene), "--output-dir", str(root / "run"), "--max-steps", "30",
+                                    "--datamanager.batch-size", "256", "--optim.lr-grid", "0.1"])
+    cfg.model.grid = dataclasses.replace(cfg.model.grid, init_voxels=16**3, final_voxels=16**3, upsample_steps=(),
+                                         time_init=4, time_final=4)
+    cfg.model.occupancy = dataclasses.replace(cfg.model.occupancy, update_steps=())
+    cfg.eval_images = 1
+    return Trainer(cfg, quiet=True).train()
+
+
 @pytest.fixture
 def shared_data() -> Path:
     if not SHARED_DATA.is_dir():

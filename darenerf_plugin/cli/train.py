@@ -12,7 +12,8 @@ from darenerf_plugin.launch import build_config
 
 def _usage() -> str:
     lines = [f"usage: {PROG} METHOD --data DIR [--output-dir DIR] [--max-steps N] [--preset paper|quick]",
-             "                      [--device auto|cpu|cuda] [--seed N] [--checkpoint-every N] [--resume] ...",
+             "                      [--device auto|cpu|cuda] [--seed N] [--checkpoint-every N] [--resume]",
+             "                      [--viewer [--viewer-port P]] ...",
              "", "Train a registered method. `darenerf-train METHOD --help` lists every option of that method.",
              "", "methods:"]
     for name, spec in registry.methods().items():
@@ -30,9 +31,18 @@ def main(argv: list[str] | None = None) -> None:
 
     from darenerf_plugin.engine.distributed import is_main_process
 
-    run = Trainer(cfg).train()
-    if is_main_process():
+    trainer = Trainer(cfg)
+    if not (cfg.viewer and is_main_process()):  # under torchrun the first process serves the viewer
+        run = trainer.train()
+        if is_main_process():
+            print(f"[darenerf] finished {cfg.max_steps} steps: {run}")
+        return
+    from darenerf_plugin.viewer.training import training_viewer
+
+    with training_viewer(trainer) as viewer:
+        run = trainer.train()
         print(f"[darenerf] finished {cfg.max_steps} steps: {run}")
+        viewer.linger()
 
 
 def entrypoint(argv: list[str] | None = None) -> None:

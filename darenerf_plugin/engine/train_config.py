@@ -78,6 +78,14 @@ class TrainConfig:
     gradients of the passes are accumulated, so the step is the same (the photometric loss stays the mean over the
     batch, the plane regularisers are counted once); on CPU smaller passes keep the per-sample tensors small and
     were measured 1.6x faster at batch 4096 (BENCHMARKS.md, "Training in passes")."""
+    viewer: bool = False
+    """Serve the web viewer while training (needs the viewer extra, ``pip install 'darenerf[viewer]'``): the
+    render from the browser's camera, step, loss, PSNR and pause / resume; after the last step it keeps serving
+    the trained run until Ctrl-C. Rendering takes at most 8 % of the training time."""
+    viewer_port: int = 7007
+    """Port of the viewer (--viewer)."""
+    viewer_host: str = "127.0.0.1"
+    """Address the viewer binds to (127.0.0.1: this machine only; 0.0.0.0: every interface)."""
     max_nonfinite_steps: int = 20
     """Stop after this many consecutive steps with a non-finite loss or gradient (each such step is skipped)."""
     inject_nonfinite_steps: tyro.conf.Suppress[tuple[int, ...]] = ()

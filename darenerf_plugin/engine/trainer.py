@@ -87,6 +87,7 @@ class Trainer:
         self.nonfinite_run = 0
         self.ray_terms: tuple[str, ...] = ()  # the loss terms the model declared per-ray in the last step
         self.last_checkpoint: Path | None = None
+        self.last_scalars: dict[str, float] | None = None  # of the latest step that was not skipped (viewer)
         self.stop_requested: list[int] = []  # signals received (filled while train() runs)
         self._events_this_step = False
         self._stop_agreed: list[int] = []  # under torchrun: the signal every rank agreed to stop on
@@ -354,6 +355,7 @@ class Trainer:
                 self.step += 1
                 if scalars is not None:
                     scalars["rays_per_sec"] = cfg.datamanager.batch_size / max(dt, 1e-9)
+                    self.last_scalars = scalars
                     bar.update(self.step, scalars)
                     if self.step % cfg.log_every == 0 or self.step == cfg.max_steps:
                         extra = {}
