@@ -58,7 +58,8 @@ class TrainingViewer:
             r.refresh()
         if self.duty.credit > 0:
             self.duty.spend(r.work(self.duty.credit))
-        self.viewer.training_status(step, trainer.config.max_steps, trainer.last_scalars)
+        last = step >= trainer.config.max_steps
+        self.viewer.training_status(step, trainer.config.max_steps, trainer.last_scalars, force=last)
         if self.viewer.paused.is_set():
             self._paused(trainer, step)
 
