@@ -66,6 +66,14 @@ def method_spec(method: str) -> registry.MethodSpecification:
     return spec
 
 
+def default_preset(device: str) -> str:
+    """The preset of a command that names none: ``paper`` when it trains on a GPU, ``quick`` on CPU (the paper's
+    schedules are hours on a GPU and days on 2 CPU cores)."""
+    import torch
+
+    return "paper" if device != "cpu" and torch.cuda.is_available() else "quick"
+
+
 def build_config(method: str, argv: list[str]) -> TrainConfig:
     """Parse a training command line (everything after the method name) into a :class:`TrainConfig`.
 
@@ -74,7 +82,8 @@ def build_config(method: str, argv: list[str]) -> TrainConfig:
     """
     spec = method_spec(method)
     data_arg = option_value(argv, "--data")
-    preset = option_value(argv, "--preset") or "quick"
+    named = option_value(argv, "--preset")
+    preset = named or default_preset(option_value(argv, "--device") or "auto")
     fmt = option_value(argv, "--format")
     if preset not in ("quick", "paper"):
         raise ConfigError(f"--preset must be quick or paper, got {preset!r}")
@@ -94,6 +103,9 @@ def build_config(method: str, argv: list[str]) -> TrainConfig:
     else:
         data, parser_cfg, scene = Path("."), None, default_scene_info(spec.scene_kinds[-1])
     cfg = spec.make_config(preset, scene)
+    cfg.preset = preset  # type: ignore[assignment]
+    cfg.preset_why = ("named with --preset" if named else
+                      "no --preset: paper on a GPU" if preset == "paper" else "no --preset: quick on CPU (paper on a GPU)")
     cfg.method_name = method
     cfg.data = data
     if parser_cfg is not None:

@@ -135,9 +135,14 @@ def write_npy_stream(path: Path, shape: tuple[int, ...], dtype: np.dtype, chunks
 
     Raises:
         ValueError: the chunks do not add up to ``shape``.
+        DiskSpaceError: the disk cannot hold the file (checked before anything is written).
     """
+    from darenerf_plugin.utils.diskspace import require_free
+
     dtype = np.dtype(dtype)
     expected = int(np.prod(shape)) * dtype.itemsize
+    require_free(path, expected, f"this cache file ({'x'.join(map(str, shape))} {dtype.name})",
+                 "free space, or put the caches on another disk (--dataparser.cache-root DIR)")
 
     def write(fh: IO[bytes]) -> None:
         np.lib.format.write_array_header_1_0(

@@ -49,12 +49,28 @@ def latest_checkpoint(run: Path) -> Path | None:
 
 def save_checkpoint(run: Path, step: int, payload: dict[str, Any], keep: int) -> Path:
     """Atomically write ``step-<step>.pt`` and delete all but the newest ``keep`` checkpoints."""
+    from darenerf_plugin.utils.diskspace import require_free
+
     path = checkpoint_dir(run) / f"step-{step:09d}.pt"
     data = {"format": FORMAT, "step": step, **payload}
+    # the new file is written beside the old ones before they are deleted: it needs its own room
+    require_free(path, _tensor_bytes(data), f"checkpoint {path.name}",
+                 "free space (the older checkpoints are kept intact) and continue with --resume")
     atomic_write(path, lambda fh: torch.save(data, fh))
     for old in list_checkpoints(run)[:-max(keep, 1)]:
         old.unlink(missing_ok=True)
     return path
+
+
+def _tensor_bytes(obj: Any) -> int:
+    """Bytes of the tensors in a nested checkpoint payload (what torch.save writes, up to a small header)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.numel() * obj.element_size()
+    if isinstance(obj, dict):
+        return sum(_tensor_bytes(v) for v in obj.values())
+    if isinstance(obj, (list, tuple)):
+        return sum(_tensor_bytes(v) for v in obj)
+    return 0
 
 
 def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:

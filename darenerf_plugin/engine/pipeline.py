@@ -65,6 +65,12 @@ class Pipeline:
         parser_name = registry.component_name_of(type(self.config.dataparser)) or type(self.config.dataparser).__name__
         comps = [Component("dataparser", parser_name, f"{self.train.family} data: {len(self.train.images)} training "
                            f"images {self.train.images.hw[1]}x{self.train.images.hw[0]}")]
+        if self.config.preset_why:
+            comps.insert(0, Component("preset", self.config.preset, self.config.preset_why))
+        cameras = getattr(self.train.images, "cameras", None)
+        if cameras:  # video: frame and weight caches live outside the dataset
+            comps.append(Component("cache", str(cameras[0].path.parent.parent),
+                                   "frame and importance-weight caches (--dataparser.cache-root moves them)"))
         comps += [Component(*note) for note in self.model.components()]
         comps += [Component(*note) for note in self.datamanager.notes]
         return comps

@@ -27,7 +27,7 @@ CONFIG_FILE = "config.json"
 # fields that may differ between the original command and its --resume
 _RESUME_FREE = {"resume", "output_dir", "threads", "device", "log_every", "eval_every", "eval_images", "max_steps",
                 "checkpoint_every", "keep_checkpoints", "eval_chunk", "train_chunk", "viewer", "viewer_port",
-                "viewer_host"}
+                "viewer_host", "preset_why"}
 
 
 def default_run_dir(config: TrainConfig) -> Path:

@@ -49,7 +49,9 @@ class TrainConfig:
     """The run folder itself (default: outputs/<scene>/<method>/<timestamp>)."""
     preset: Literal["quick", "paper"] = "quick"
     """quick = sized for a 100x100 scene in about 10 minutes on 2 CPU cores; paper = the supplementary's settings
-    for the dataset family."""
+    for the dataset family. Not named: paper when training on a GPU, quick on CPU."""
+    preset_why: tyro.conf.Suppress[str] = ""
+    """Why this preset (named on the command line, or chosen by the device); recorded in components.json."""
     max_steps: int = 30000
     """Training steps."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
