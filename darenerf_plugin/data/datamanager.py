@@ -54,6 +54,10 @@ class DataManagerConfig(InstantiateConfig):
     """Fraction of the training images kept (a fixed random subset; supplementary table S9 uses 0.75 and 0.5)."""
     train_fraction_seed: int = 0
     """Seed of that subset."""
+    images_on_device: Literal["auto", "on", "off"] = "auto"
+    """Keep the training images on the training device as uint8 and gather each batch's pixels there (no host
+    gather and copy per step): auto = on CUDA when they take at most half of the free GPU memory; on = always (also
+    on CPU, where it gathers from one torch tensor instead of the image source); off = gather on the host."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,11 +177,34 @@ class DataManager:
             self.sampler = config.sampler.setup(data=train, context=SamplerContext(max_steps, candidates, cache_dir))
             self.notes.append(("pixel sampler", self.sampler.describe(), ""))
         self.generator = torch.Generator().manual_seed(0)
+        self._resident: Tensor | None = None  # (N * H * W, C) uint8 training pixels on the device, when held there
 
     def prepare(self) -> None:
-        """Precompute what the training sampler needs (importance weights), so it is not counted as training."""
+        """Precompute what the training sampler needs (importance weights), so it is not counted as training, and
+        upload the training images to the device when they are to be held there."""
         if self.sampler is not None:
             self.sampler.prepare()
+            self._upload_images()
+
+    def _upload_images(self) -> None:
+        images = self.train.images
+        n, (h, w), c = len(images), images.hw, images.channels
+        need = n * h * w * c
+        want = self.config.images_on_device
+        if want == "off" or (want == "auto" and self.device.type != "cuda"):
+            return
+        if want == "auto":
+            free, _ = torch.cuda.mem_get_info(self.device)
+            if need > free // 2:
+                self.notes.append(("training images", "host memory",
+                                   f"{need / 2**30:.1f} GiB uint8 > half the free GPU memory ({free / 2**30:.1f} GiB)"))
+                return
+        resident = torch.empty((n, h, w, c), dtype=torch.uint8, device=self.device)
+        for i in range(n):  # one image at a time: host memory never holds more than one decoded copy
+            resident[i].copy_(torch.from_numpy(np.ascontiguousarray(images.image(i))))
+        self._resident = resident.view(n * h * w, c)
+        self.notes.append(("training images", f"on {self.device.type} as uint8", f"{need / 2**30:.2f} GiB; batches "
+                                                                                 "are gathered there"))
 
     def seed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
@@ -213,12 +240,13 @@ class DataManager:
         value = 0.0 if bg == "black" else 1.0  # evaluation of a random-background run uses white, as HexPlane
         return torch.full((n, 3), value)
 
-    def _targets(self, px: np.ndarray, bg: Tensor | None) -> Tensor:
-        x = torch.from_numpy(px).float() / 255.0
+    def _targets(self, px: np.ndarray | Tensor, bg: Tensor | None) -> Tensor:
+        x = (torch.from_numpy(px) if isinstance(px, np.ndarray) else px).float() / 255.0
         rgb = x[:, :3]
         if x.shape[1] == 4:
             a = x[:, 3:4]
-            rgb = rgb * a + (bg if bg is not None else torch.zeros_like(rgb)) * (1 - a)
+            bg = bg.to(x.device) if bg is not None else torch.zeros_like(rgb)
+            rgb = rgb * a + bg * (1 - a)
         return rgb
 
     def next_batch(self, step: int, n: int | None = None) -> RayBatch:
@@ -230,7 +258,10 @@ class DataManager:
         h, w = self.train.images.hw
         img, rem = flat // (h * w), flat % (h * w)
         rows, cols = rem // w, rem % w
-        px = self.train.images.gather(img.numpy(), rows.numpy(), cols.numpy())
+        if self._resident is not None:  # the pixels are on the device: send the indices, not the pixels
+            px = self._resident[flat.to(self.device, non_blocking=True)]
+        else:
+            px = self.train.images.gather(img.numpy(), rows.numpy(), cols.numpy())
         bg = self._background(len(flat), training=True)
         o, d, t = make_rays(self.train, self.plan, img, rows, cols, self.device)
         return RayBatch(o, d, t, self._targets(px, bg).to(self.device), None if bg is None else bg.to(self.device))

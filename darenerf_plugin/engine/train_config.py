@@ -88,6 +88,9 @@ class TrainConfig:
     """Port of the viewer (--viewer)."""
     viewer_host: str = "127.0.0.1"
     """Address the viewer binds to (127.0.0.1: this machine only; 0.0.0.0: every interface)."""
+    mixed_precision: Literal["auto", "off", "bf16"] = "auto"
+    """Autocast of the forward pass: bf16 = bfloat16 autocast (the parameters, gradients and Adam state stay fp32;
+    the DTCWT and the volume compositing run in fp32 inside it); auto = bf16 on CUDA, off on CPU."""
     max_nonfinite_steps: int = 20
     """Stop after this many consecutive steps with a non-finite loss or gradient (each such step is skipped)."""
     inject_nonfinite_steps: tyro.conf.Suppress[tuple[int, ...]] = ()

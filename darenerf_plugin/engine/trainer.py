@@ -266,8 +266,9 @@ class Trainer:
         samples = 0.0
         for start in range(0, n, chunk):
             part = batch if chunk == n else batch.slice(start, start + chunk)
-            out = self.model(part) if state is None else self.model(part, state=state)
-            terms = self.model.losses(out, part, scale)
+            with self._autocast():
+                out = self.model(part) if state is None else self.model(part, state=state)
+                terms = self.model.losses(out, part, scale)
             self.ray_terms = tuple(k for k, t in terms.items() if t.reduction == "ray_mean")
             weight = len(part) / n
             losses = {k: t.value * weight if t.reduction == "ray_mean" else t.value
@@ -326,6 +327,14 @@ class Trainer:
         return ddp.RankLost(f"rank {self.dist.rank}: another process of the run stopped during step {self.step} "
                             f"({exc}); {where}; run the same torchrun command with --resume to continue")
 
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        """The forward pass's mixed precision (``TrainConfig.mixed_precision``): bf16 autocast, parameters and
+        optimiser state stay fp32; the DTCWT and the compositing keep fp32 inside (wavelets.transform, the model)."""
+        mode = self.config.mixed_precision
+        if mode == "off" or (mode == "auto" and self.device.type != "cuda"):
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+
     def _check_ranks_agree(self) -> None:
         """Under torchrun: prove every rank holds the same model before rank 0 writes it (a divergence would mean
         a schedule event or update that was not the same everywhere)."""
@@ -342,19 +351,30 @@ class Trainer:
             # under torchrun a rank acts on a signal only once every rank knows of it (agreed in train_step's
             # all-reduce), so all stop after the same step and rank 0's checkpoint holds it
             agreed = self._stop_agreed if self.dist.enabled else stop
+            interval: list[float] = [0, 0.0]  # steps and seconds since time was last read
+            rate = 0.0
             while self.step < cfg.max_steps:
                 if agreed:
                     path = self.save()
                     raise Interrupted(agreed[0], path)
                 t0 = time.perf_counter()
                 scalars = self.train_step()
-                if self.device.type == "cuda":
+                logs = self.step + 1 == cfg.max_steps or (self.step + 1) % cfg.log_every == 0
+                cuda = self.device.type == "cuda"
+                if cuda and (logs or self.on_step is not None):
+                    # the one synchronisation: where time is read (logged steps; the report's wall-clock budgets).
+                    # In between, steps are queued asynchronously and their time is counted when it is read.
                     torch.cuda.synchronize()
                 dt = time.perf_counter() - t0
                 self.train_seconds += dt
                 self.step += 1
+                interval[0] += 1
+                interval[1] += dt
                 if scalars is not None:
-                    scalars["rays_per_sec"] = cfg.datamanager.batch_size / max(dt, 1e-9)
+                    if not cuda or logs or self.on_step is not None:  # a measured time: rays/s since the last one
+                        rate = cfg.datamanager.batch_size * interval[0] / max(interval[1], 1e-9)
+                        interval[:] = [0, 0.0]
+                    scalars["rays_per_sec"] = rate
                     self.last_scalars = scalars
                     bar.update(self.step, scalars)
                     if self.step % cfg.log_every == 0 or self.step == cfg.max_steps:
@@ -380,6 +400,7 @@ class Trainer:
 
 def _built(pipeline: Pipeline) -> Pipeline:
     pipeline.datamanager.prepare()
+    pipeline.components = pipeline._components()  # with what prepare decided (e.g. images held on the GPU)
     return pipeline
 
 
