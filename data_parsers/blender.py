@@ -31,8 +31,10 @@ from darenerf_plugin.utils.io import confined_path
 class BlenderDataParserConfig(DataParserConfig):
     """NeRF-synthetic / D-NeRF JSON dataset."""
 
-    downscale: int = 1
-    """Integer downscaling factor (area averaging, premultiplied alpha). D-NeRF's protocol trains at 2 (400x400)."""
+    downscale: int = 0
+    """Integer downscaling factor (area averaging, premultiplied alpha). 0 = auto: D-NeRF's protocol factor 2
+    (800x800 -> 400x400) for a D-NeRF scene (frames with times) whose images are 800 pixels wide or more; 1 for
+    NeRF-synthetic, whose protocol trains at full size, and for smaller images."""
     scene_bound: float = 1.5
     """Half size of the cubic scene box [-b, b]^3 (HexPlane and nerfstudio use 1.5 for both datasets)."""
     near: float = 2.0
@@ -71,8 +73,8 @@ class BlenderDataParser(DataParser):
 
     def __init__(self, config: BlenderDataParserConfig):
         super().__init__(config)
-        if config.downscale < 1:
-            raise DataError(config.data, "downscale", f"must be >= 1, got {config.downscale}")
+        if config.downscale < 0:
+            raise DataError(config.data, "downscale", f"must be >= 1 (or 0 = auto), got {config.downscale}")
         if not config.far > config.near:
             raise DataError(config.data, "near/far", f"far ({config.far}) must exceed near ({config.near})")
 
@@ -137,6 +139,12 @@ class BlenderDataParser(DataParser):
             if (c == 4) != (channels == 4):
                 raise DataError(file, field, f"image has {c} channels but {files[0].name} has {channels}")
         f = self.config.downscale
+        note = None
+        if f == 0:  # the family's protocol resolution
+            f = 2 if times and w0 >= 800 else 1
+            note = (f"downscale auto: {f} ({w0}x{h0} -> {w0 // f}x{h0 // f}, "
+                    + ("D-NeRF protocol)" if f > 1 else ("below D-NeRF's 800 full size)" if times else
+                                                         "NeRF-synthetic trains at full size)")))
         hw = (h0 // f, w0 // f)
         if min(hw) < 1:
             raise DataError(files[0], "downscale", f"factor {f} leaves no pixels of a {w0}x{h0} image")
@@ -158,6 +166,7 @@ class BlenderDataParser(DataParser):
             forward_facing=False,
             family="dnerf" if times else "blender",
             split=split,
+            metadata={"resolution": note} if note else {},
         )
 
 

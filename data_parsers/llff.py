@@ -63,8 +63,10 @@ class LLFFDataParserConfig(DataParserConfig):
     """COLMAP model folder, relative to the dataset folder."""
     poses_bounds_file: str = "poses_bounds.npy"
     """LLFF pose array, relative to the dataset folder."""
-    downscale: int = 1
-    """Integer downscaling factor. NeRF's LLFF configs use 4 (1008x756) or 8 (504x378)."""
+    downscale: int = 0
+    """Integer downscaling factor. NeRF's LLFF configs use 4 (1008x756) or 8 (504x378). 0 = auto: the protocol's
+    width of about 504 pixels (NeRF / TensoRF / DaReNeRF train LLFF at 1/8 of the 4032-wide originals) when the
+    images are at least twice that wide, else full size."""
     use_downscaled_folder: bool = True
     """With downscale N > 1, read images_N/ when it exists (as NeRF does) instead of area-resizing images/ on load."""
     holdout_every: int = 8
@@ -98,6 +100,10 @@ class _Scene:
     metadata: dict
 
 
+PROTOCOL_WIDTH = 504
+"""LLFF training width of NeRF's and TensoRF's configs (4032 / 8)."""
+
+
 def _list_images(folder: Path) -> list[Path]:
     if not folder.is_dir():
         raise DataError(folder, "images", "image folder is missing")
@@ -114,8 +120,8 @@ class LLFFDataParser(DataParser):
     def __init__(self, config: LLFFDataParserConfig):
         super().__init__(config)
         c = config
-        if c.downscale < 1:
-            raise DataError(c.data, "downscale", f"must be >= 1, got {c.downscale}")
+        if c.downscale < 0:
+            raise DataError(c.data, "downscale", f"must be >= 1 (or 0 = auto), got {c.downscale}")
         if c.holdout_every < 0:
             raise DataError(c.data, "holdout_every", f"must be >= 0, got {c.holdout_every}")
         if not 0 < c.bd_factor <= 1:
@@ -130,9 +136,21 @@ class LLFFDataParser(DataParser):
     def _image_folder(self) -> tuple[Path, int]:
         """The folder to read and the area factor still to apply on load."""
         root, n = self.config.data, self.config.downscale
+        if n == 0:
+            n = self._auto_factor()
         if n > 1 and self.config.use_downscaled_folder and (root / f"images_{n}").is_dir():
             return root / f"images_{n}", 1
         return root / "images", n
+
+    def _auto_factor(self) -> int:
+        """The protocol factor for ``downscale = 0`` (see the field), from the first image's header."""
+        first = _list_images(self.config.data / "images")[0]
+        w0, h0, _ = image_header(first, f"images/{first.name}")
+        factor = max(1, round(w0 / PROTOCOL_WIDTH)) if w0 >= 2 * PROTOCOL_WIDTH else 1
+        self.resolution_note = (f"downscale auto: {factor} ({w0}x{h0} -> {w0 // factor}x{h0 // factor}, the LLFF "
+                                f"protocol's ~{PROTOCOL_WIDTH}-pixel width)" if factor > 1 else
+                                f"downscale auto: 1 ({w0}x{h0} is not above twice the protocol's {PROTOCOL_WIDTH})")
+        return factor
 
     def _source(self) -> str:
         mode = self.config.pose_source
@@ -266,6 +284,8 @@ class LLFFDataParser(DataParser):
         box = P.frustum_box(s.c2w, fx, fy, cx, cy, w, h, near_z, far_z)
         far = far_z * P.max_ray_length_factor(fx, fy, cx, cy, w, h)
         meta = dict(s.metadata, split_indices=idx, bounds=s.bounds[idx])
+        if getattr(self, "resolution_note", None):
+            meta["resolution"] = self.resolution_note
         return DataparserOutputs(
             images=ImageFileSource([s.files[i] for i in idx], [s.fields[i] for i in idx], hw=s.hw,
                                    channels=s.channels, downscale=s.resize),

@@ -65,6 +65,9 @@ class Pipeline:
         parser_name = registry.component_name_of(type(self.config.dataparser)) or type(self.config.dataparser).__name__
         comps = [Component("dataparser", parser_name, f"{self.train.family} data: {len(self.train.images)} training "
                            f"images {self.train.images.hw[1]}x{self.train.images.hw[0]}")]
+        if self.train.metadata.get("resolution"):  # the parser's automatic downscaling, and why
+            h, w = self.train.images.hw
+            comps.append(Component("resolution", f"{w}x{h}", str(self.train.metadata["resolution"])))
         if self.config.preset_why:
             comps.insert(0, Component("preset", self.config.preset, self.config.preset_why))
         cameras = getattr(self.train.images, "cameras", None)

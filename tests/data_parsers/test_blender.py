@@ -73,3 +73,22 @@ def test_missing_time_on_some_frames(dynamic_scene):
     (dynamic_scene / "transforms_train.json").write_text(json.dumps(meta))
     with pytest.raises(DataError, match=r"frames\[3\]\.time.*missing"):
         parse(dynamic_scene)
+
+
+def test_auto_downscale_follows_the_dnerf_protocol(tmp_path):
+    """downscale 0 (the default): a full-size (800-pixel) D-NeRF scene trains at 400, as the protocol says;
+    NeRF-synthetic and small images stay at full size; the choice is recorded."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_c", Path(__file__).parents[1] / "conftest.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    big = mod.write_blender_scene(tmp_path / "big", n_train=2, n_test=1, size=800, dynamic=True)
+    out = parse(big)
+    assert out.images.hw == (400, 400)
+    assert out.metadata["resolution"] == "downscale auto: 2 (800x800 -> 400x400, D-NeRF protocol)"
+    assert parse(big, downscale=1).images.hw == (800, 800)
+    static = mod.write_blender_scene(tmp_path / "static", n_train=2, n_test=1, size=800)
+    assert parse(static).images.hw == (800, 800)
+    assert "NeRF-synthetic trains at full size" in parse(static).metadata["resolution"]

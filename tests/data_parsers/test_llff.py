@@ -507,3 +507,20 @@ def test_scene_info_reads_no_pixels(scene, monkeypatch):
     monkeypatch.setattr(images, "_read_image", lambda *a, **k: (_ for _ in ()).throw(AssertionError("decoded")))
     info = LLFFDataParserConfig(data=scene["root"]).setup().scene_info()
     assert info.family == "llff" and info.forward_facing and info.image_hw == (H, W) and info.num_train_images == 8
+
+
+def test_auto_downscale_reaches_the_protocol_width(tmp_path, monkeypatch):
+    """downscale 0 (the default) picks the factor that brings 4032-wide originals to NeRF's 504; small images
+    (like the test scenes) stay at full size."""
+    import darenerf_plugin.data_parsers.llff as L
+
+    parser = LLFFDataParserConfig(data=tmp_path).setup()
+    monkeypatch.setattr(L, "_list_images", lambda folder: [folder / "IMG_0001.JPG"])
+    for (w, h), factor in (((4032, 3024), 8), ((1008, 756), 2), ((504, 378), 1), ((200, 150), 1)):
+        monkeypatch.setattr(L, "image_header", lambda f, field, w=w, h=h: (w, h, 3))
+        assert parser._auto_factor() == factor, (w, factor)
+    assert parser.resolution_note.startswith("downscale auto: 1 (200x150")
+    monkeypatch.setattr(L, "image_header", lambda f, field: (4032, 3024, 3))
+    parser._auto_factor()
+    assert parser.resolution_note == ("downscale auto: 8 (4032x3024 -> 504x378, the LLFF protocol's ~504-pixel "
+                                      "width)")
