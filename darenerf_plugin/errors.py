@@ -16,18 +16,35 @@ class UserError(Exception):
     exit_code = 2
 
 
-class DataError(UserError):
-    """A dataset file is missing, malformed or inconsistent.
+class FileError(UserError):
+    """A file (or folder) the user gave or a run holds is missing, malformed or cannot be read or written.
 
-    The message always names the file and the field (or frame) at fault.
+    The message always names the file and, where there is one, the field (or frame, or key) at fault:
+    ``<path> [<field>]: <problem>``.
     """
 
     def __init__(self, path: Path | str, field: str | None, problem: str):
-        self.path = Path(path)
+        self.path = Path(path) if not isinstance(path, Path) else path
         self.field = field
         self.problem = problem
-        where = f"{self.path}" + (f" [{field}]" if field else "")
+        where = f"{_printable(str(self.path))}" + (f" [{_printable(field)}]" if field else "")
         super().__init__(f"{where}: {problem}")
+
+
+def _printable(text: str, limit: int = 300) -> str:
+    """A path or field as one short printable line (dataset files may hold NUL bytes, newlines, huge names)."""
+    if text.isprintable() and len(text) <= limit:
+        return text
+    text = repr(text)[1:-1] if not text.isprintable() else text
+    return text if len(text) <= limit else f"{text[:limit // 2]}...{text[-limit // 2:]} ({len(text)} characters)"
+
+
+class DataError(FileError):
+    """A dataset file is missing, malformed or inconsistent."""
+
+
+class CheckpointError(FileError):
+    """A checkpoint cannot be read, is not a darenerf checkpoint, or belongs to another run."""
 
 
 class ConfigError(UserError):
@@ -36,6 +53,10 @@ class ConfigError(UserError):
 
 class MethodSceneMismatch(UserError):
     """The chosen method cannot serve this scene (e.g. a dynamic-only method on a static scene)."""
+
+
+class RunWarning(UserWarning):
+    """Something the user should know that does not stop the command (printed as one ``warning:`` line)."""
 
 
 class TrainingDiverged(Exception):

@@ -16,6 +16,7 @@ import tyro
 from darenerf_plugin import registry
 from darenerf_plugin.data.scene import SceneInfo, default_scene_info
 from darenerf_plugin.engine.train_config import TrainConfig
+from darenerf_plugin.configs.checks import check_config
 from darenerf_plugin.errors import ConfigError, MethodSceneMismatch
 
 TRAIN_PROG = "darenerf-train"
@@ -118,8 +119,5 @@ def build_config(method: str, argv: list[str]) -> TrainConfig:
     cfg.dataparser.data = data
     if cfg.output_dir is not None:
         cfg.output_dir = Path(cfg.output_dir).expanduser().resolve()
-    if cfg.max_steps < 1:
-        raise ConfigError(f"--max-steps must be >= 1, got {cfg.max_steps}")
-    if cfg.checkpoint_every < 1:
-        raise ConfigError(f"--checkpoint-every must be >= 1, got {cfg.checkpoint_every}")
+    check_config(cfg)  # a flag that can only produce garbage is refused before anything is read or written
     return cfg

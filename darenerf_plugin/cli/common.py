@@ -9,13 +9,13 @@ from pathlib import Path
 from collections.abc import Iterator
 
 from darenerf_plugin import registry
-from darenerf_plugin.errors import ConfigError, UserError
+from darenerf_plugin.errors import ConfigError, RunWarning, UserError
 
 _orig_format = warnings.formatwarning
 
 
 def _format_warning(message, category, filename, lineno, line=None):  # noqa: ANN001
-    if issubclass(category, registry.PluginWarning):
+    if issubclass(category, (registry.PluginWarning, RunWarning)):
         return f"warning: {message}\n"
     return _orig_format(message, category, filename, lineno, line)
 
@@ -47,6 +47,10 @@ def cli_errors(prog: str) -> Iterator[None]:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
+    except OSError as exc:  # the environment, not the code: disk full, read-only folder, vanished file
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"{prog}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def run_dir_arg(path: str | Path) -> Path:

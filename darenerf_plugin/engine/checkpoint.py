@@ -5,18 +5,29 @@ temporary file that is flushed, fsync'ed and renamed (so a kill at any moment le
 intact), and loaded with ``torch.load(weights_only=True)`` (no pickle code execution). The model's parameters may
 have grown by coarse-to-fine upsampling since it was built; :func:`load_model_state` resizes them to the stored
 shapes before loading, instead of replaying the schedule.
+
+Before any tensor is loaded a checkpoint is checked against the run that loads it (:func:`check_matches`): its
+format version, the run config it was written under (method, field, plane type, dataset and every other field that
+must stay the same across ``--resume``), and its parameter names, ranks and dtypes. Every failure is a
+:class:`~darenerf_plugin.errors.CheckpointError` naming the checkpoint file and the key at fault. A checkpoint that
+cannot be read is skipped by :func:`newest_readable` in favour of the next older one, and the caller says so.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import pickle
 import re
+import warnings
+import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 import torch
 from torch import nn
 
-from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.errors import CheckpointError, RunWarning
 from darenerf_plugin.utils.io import atomic_write
 
 FORMAT = 1
@@ -74,13 +85,143 @@ def _tensor_bytes(obj: Any) -> int:
 
 
 def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint (no pickle code runs) and check its structure.
+
+    Raises:
+        CheckpointError: unreadable, of another format version, or missing / mistyped keys (named).
+    """
+    try:
+        is_zip = zipfile.is_zipfile(path)  # torch.save's format; anything else is damaged or foreign
+    except OSError as exc:
+        raise CheckpointError(path, None, f"cannot read checkpoint ({exc.strerror})") from None
+    if not is_zip:
+        raise CheckpointError(path, None, "cannot read checkpoint (damaged or not a torch.save file)")
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError:  # weights_only refused a global: never retry without it (that runs code)
+        raise CheckpointError(path, None, "cannot read checkpoint (it holds objects other than tensors and plain "
+                                          "values; refused, as loading them could run code)") from None
     except Exception as exc:
-        raise ConfigError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {exc})") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ConfigError(f"{path}: not a darenerf checkpoint (format {FORMAT})")
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise CheckpointError(path, None, f"cannot read checkpoint ({type(exc).__name__}: {first[:200]})") from None
+    if not isinstance(data, dict) or "format" not in data:
+        raise CheckpointError(path, "format", "not a darenerf checkpoint")
+    if data["format"] != FORMAT:
+        raise CheckpointError(path, "format", f"checkpoint format {data['format']!r}; this version reads format "
+                                              f"{FORMAT}")
+    for key, kind in (("step", int), ("model", dict), ("optimizer", dict), ("rng", dict), ("trainer", dict)):
+        if key not in data:
+            raise CheckpointError(path, key, "missing")
+        if not isinstance(data[key], kind) or (kind is int and isinstance(data[key], bool)):
+            raise CheckpointError(path, key, f"expected {kind.__name__}, got {type(data[key]).__name__}")
+    if data["step"] < 0:
+        raise CheckpointError(path, "step", f"must be >= 0, got {data['step']}")
+    for key, value in data["model"].items():
+        if not isinstance(value, torch.Tensor):
+            raise CheckpointError(path, f"model.{key}", f"expected a tensor, got {type(value).__name__}")
+    for key in ("torch", "data", "jitter"):
+        if not isinstance(data["rng"].get(key), torch.Tensor):
+            raise CheckpointError(path, f"rng.{key}", "missing or not a tensor")
+    for key in ("train_seconds", "reset_step", "nonfinite_total"):
+        value = data["trainer"].get(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise CheckpointError(path, f"trainer.{key}", "missing or not a number")
+    if "config" in data and not isinstance(data["config"], str):
+        raise CheckpointError(path, "config", "expected the run config as JSON text")
     return data
+
+
+def newest_readable(run: Path, map_location: str | torch.device = "cpu",
+                    set_aside: bool = False) -> tuple[Path, dict[str, Any]] | None:
+    """The newest checkpoint of ``run`` that reads and is well formed, with its content (None: no checkpoint).
+
+    An unreadable newer one is skipped with a :class:`RunWarning` naming it. With ``set_aside`` (``--resume``) it
+    is also renamed to ``<name>.corrupt``: left in place, its higher step would stay the newest and new checkpoints
+    would be pruned in its favour.
+
+    Raises:
+        CheckpointError: checkpoints exist but none is readable (the newest one's problem is named).
+    """
+    found = list_checkpoints(run)
+    first_error: CheckpointError | None = None
+    for path in reversed(found):
+        try:
+            data = load_checkpoint(path, map_location=map_location)
+        except CheckpointError as exc:
+            first_error = first_error or exc
+            note = ""
+            if set_aside:
+                aside = path.with_name(path.name + ".corrupt")
+                os.replace(path, aside)
+                note = f"; moved aside to {aside.name}"
+            warnings.warn(f"{path}: {exc.problem}{note}; falling back to the previous checkpoint", RunWarning)
+            continue
+        return path, data
+    if first_error is not None:
+        raise CheckpointError(first_error.path, first_error.field,
+                              f"{first_error.problem}; no readable checkpoint is left in {checkpoint_dir(run)}")
+    return None
+
+
+def differences(saved: Any, current: Any, ignore: Iterable[str] = (), prefix: str = "") -> list[str]:
+    """Dotted names of the fields where two serialised configs differ (top-level names in ``ignore`` skipped)."""
+    ignore = set(ignore)
+    if isinstance(saved, dict) and isinstance(current, dict):
+        out = []
+        for k in sorted(set(saved) | set(current)):
+            if not prefix and k in ignore:
+                continue
+            out += differences(saved.get(k), current.get(k), (), f"{prefix}{k}.")
+        return out
+    return [] if saved == current else [prefix.rstrip(".")]
+
+
+IDENTITY = ("method_name", "data", "dataparser", "model")
+"""The config fields that make a checkpoint belong to a run: the method, the scene (folder and dataparser
+settings) and the model (field, plane type, sizes, schedules). Schedules, logging and data sampling may change."""
+
+
+def check_matches(path: Path, data: dict[str, Any], config: dict[str, Any], model: nn.Module) -> None:
+    """Refuse a checkpoint written by another run, before any of its tensors is loaded.
+
+    Args:
+        path: the checkpoint (for the message).
+        data: its content (from :func:`load_checkpoint`).
+        config: the loading run's serialised config (``serialize.to_dict``); its :data:`IDENTITY` fields must
+            equal those recorded in the checkpoint.
+        model: the model about to receive the state.
+
+    Raises:
+        CheckpointError: naming the checkpoint and the first differing config fields or parameters.
+    """
+    if "config" in data:
+        try:
+            saved = json.loads(data["config"])
+        except json.JSONDecodeError:
+            raise CheckpointError(path, "config", "the recorded run config is not valid JSON") from None
+        if not isinstance(saved, dict):
+            raise CheckpointError(path, "config", "the recorded run config is not a JSON object")
+        diff = differences({k: saved.get(k) for k in IDENTITY}, {k: config.get(k) for k in IDENTITY})
+        if diff:
+            raise CheckpointError(path, "config", f"written by a different run: differs in {', '.join(diff[:6])}"
+                                                  + (" ..." if len(diff) > 6 else ""))
+    else:  # checkpoints from before the config was recorded name their method only
+        method = data["trainer"].get("method")
+        if method is not None and method != config.get("method_name"):
+            raise CheckpointError(path, "trainer.method", f"written by {method}, not {config.get('method_name')}")
+    own = model.state_dict()
+    missing = sorted(set(own) - set(data["model"]))
+    unexpected = sorted(set(data["model"]) - set(own))
+    for what, keys in (("lacks", missing), ("has unknown", unexpected)):
+        if keys:
+            raise CheckpointError(path, "model", f"{what} parameter(s) {', '.join(keys[:4])}"
+                                                 + (f" and {len(keys) - 4} more" if len(keys) > 4 else "")
+                                                 + " for this model")
+    for key, value in data["model"].items():
+        mine = own[key]
+        if value.dim() != mine.dim() or value.dtype != mine.dtype:
+            raise CheckpointError(path, f"model.{key}", f"{value.dtype} of shape {tuple(value.shape)} does not fit "
+                                                        f"the model's {mine.dtype} of shape {tuple(mine.shape)}")
 
 
 def _owner(module: nn.Module, key: str) -> tuple[nn.Module, str]:
@@ -90,7 +231,7 @@ def _owner(module: nn.Module, key: str) -> tuple[nn.Module, str]:
     return module, leaf
 
 
-def load_model_state(model: nn.Module, state: dict[str, torch.Tensor]) -> None:
+def load_model_state(model: nn.Module, state: dict[str, torch.Tensor], source: Path | None = None) -> None:
     """Load a state dict whose tensors may differ in shape from the model's (grown planes, cropped grids).
 
     Every parameter and buffer with a different shape is replaced by an empty one of the stored shape first, then
@@ -110,4 +251,5 @@ def load_model_state(model: nn.Module, state: dict[str, torch.Tensor]) -> None:
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
-        raise ConfigError(f"checkpoint does not match the model: {str(exc).splitlines()[0]}") from None
+        raise CheckpointError(source or "checkpoint", "model",
+                              f"does not match the model: {str(exc).splitlines()[0]}") from None

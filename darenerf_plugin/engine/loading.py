@@ -7,6 +7,7 @@ from pathlib import Path
 
 import torch
 
+from darenerf_plugin.configs import serialize
 from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine.pipeline import Pipeline, resolve_device
 from darenerf_plugin.engine.run_dir import load_run_config
@@ -33,11 +34,15 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None) ->
     """
     run = Path(run)
     config = load_run_config(run)
-    path = checkpoint or ckpt.latest_checkpoint(run)
-    if path is None:
-        raise ConfigError(f"{run}: no checkpoint to load (has the run trained a step?)")
+    saved_config = serialize.to_dict(config)
     dev = resolve_device(device)
-    data = ckpt.load_checkpoint(path, map_location=dev)
+    if checkpoint is not None:
+        path, data = checkpoint, ckpt.load_checkpoint(checkpoint, map_location=dev)
+    else:  # an unreadable newest checkpoint is skipped with a warning naming it (and left in place)
+        found = ckpt.newest_readable(run, map_location=dev)
+        if found is None:
+            raise ConfigError(f"{run}: no checkpoint to load (has the run trained a step?)")
+        path, data = found
     if config.datamanager.ndc == "auto":
         # rebuild in the ray space the run was trained in, whatever the automatic choice says today
         trained_ndc = data["trainer"].get("ndc")
@@ -48,6 +53,7 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None) ->
         config = dataclasses.replace(config, datamanager=dm)
     torch.manual_seed(config.seed)
     pipeline = Pipeline(config, dev, training=False)
-    ckpt.load_model_state(pipeline.model, data["model"])
+    ckpt.check_matches(path, data, saved_config, pipeline.model)
+    ckpt.load_model_state(pipeline.model, data["model"], source=path)
     pipeline.model.eval()
     return LoadedRun(run, config, pipeline, int(data["step"]), float(data["trainer"]["train_seconds"]), path)

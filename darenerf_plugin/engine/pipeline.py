@@ -11,6 +11,7 @@ from darenerf_plugin.data.datamanager import DataManager
 from darenerf_plugin.data.dataparser import DataParser
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.kernels import native
 from darenerf_plugin.models.base import Model, ModelContext
 
 
@@ -57,6 +58,10 @@ class Pipeline:
         ctx = ModelContext(scene_box=plan.box, near=plan.near, far=plan.far, ndc=plan.ndc,
                            dynamic=self.train.dynamic, num_times=self.train.num_times, max_steps=config.max_steps)
         self.model: Model = config.model.setup(context=ctx).to(device)
+        if device.type == "cpu":
+            # build (or wait for) the compiled CPU kernel now, not inside the first step: its minutes of compiling
+            # or waiting would otherwise count as training (or rendering) time
+            native.available()
         self.components = self._components()
 
     def _components(self) -> list[Component]:

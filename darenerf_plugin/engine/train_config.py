@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Literal
+from typing import Iterator, Literal
 
 import tyro
 
+from darenerf_plugin.configs.checks import at_least
 from darenerf_plugin.data.datamanager import DataManagerConfig
 from darenerf_plugin.data.dataparser import DataParserConfig
 from darenerf_plugin.models.base import ModelConfig
@@ -33,6 +34,18 @@ class OptimizerConfig:
     keeps following the global decay."""
     max_grad_norm: float = 0.0
     """Clip the gradient norm to this value (0 = off)."""
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """Values that cannot train (checked at start by :func:`~darenerf_plugin.configs.checks.check_config`)."""
+        yield from at_least("lr_grid", self.lr_grid, 0.0)
+        yield from at_least("lr_net", self.lr_net, 0.0)
+        if not all(0.0 <= b < 1.0 for b in self.betas):
+            yield "betas", f"must both be in [0, 1), got {self.betas}"
+        if not self.eps > 0:
+            yield "eps", f"must be > 0, got {self.eps}"
+        if not 0 < self.lr_decay_ratio <= 1:
+            yield "lr_decay_ratio", f"must be in (0, 1], got {self.lr_decay_ratio}"
+        yield from at_least("max_grad_norm", self.max_grad_norm, 0.0)
 
 
 @dataclasses.dataclass
@@ -104,3 +117,13 @@ class TrainConfig:
     """Sampler, field and renderer."""
     optim: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
     """Optimiser and learning-rate schedule."""
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """Run settings that cannot work (a zero --log-every or --eval-chunk would fail only after training)."""
+        for name in ("max_steps", "checkpoint_every", "keep_checkpoints", "log_every", "eval_chunk",
+                     "max_nonfinite_steps"):
+            yield from at_least(name, getattr(self, name), 1)
+        for name in ("eval_every", "eval_images", "threads"):
+            yield from at_least(name, getattr(self, name), 0)
+        if self.train_chunk < -1:
+            yield "train_chunk", f"must be -1 (automatic), 0 (whole batch) or a ray count, got {self.train_chunk}"

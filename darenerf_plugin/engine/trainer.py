@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import signal
 import time
+import warnings
 from pathlib import Path
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import torch
 
+from darenerf_plugin.configs import serialize
+from darenerf_plugin.configs.checks import check_config
 from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine import distributed as ddp
 from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
@@ -19,7 +23,8 @@ from darenerf_plugin.engine.optim import build_optimizer, lr_scale, set_lr
 from darenerf_plugin.engine.pipeline import Pipeline
 from darenerf_plugin.engine.run_dir import prepare_run_dir
 from darenerf_plugin.engine.train_config import TrainConfig
-from darenerf_plugin.errors import ConfigError, TrainingDiverged
+from darenerf_plugin.errors import ConfigError, RunWarning, TrainingDiverged, UserError
+from darenerf_plugin.utils.locks import FileLock
 
 
 # Samples per training pass on CPU with train_chunk -1. One pass over 4096 rays x 440 samples makes per-sample
@@ -50,14 +55,12 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, quiet: bool = False,
                  on_step: Callable[["Trainer", int], None] | None = None):
+        check_config(config)
         self.config = config
         self.quiet = quiet
         self.on_step = on_step
         # torchrun: join the process group (rank, world size and the device of this rank)
         self.dist, self.device = ddp.setup(config.device)
-        if config.train_chunk < -1:
-            raise ConfigError(f"--train-chunk must be -1 (automatic), 0 (whole batch) or a ray count, "
-                              f"got {config.train_chunk}")
         if config.threads > 0:
             torch.set_num_threads(config.threads)
         world = self.dist.world_size
@@ -77,8 +80,13 @@ class Trainer:
         self.jitter = torch.Generator(device=self.device).manual_seed(config.seed + 2)
         self.model.set_generator(self.jitter)  # type: ignore[attr-defined]
         ddp.broadcast_parameters(self.dist, self.model)
-        # rank 0 alone owns the run folder; the others learn its path (the default one holds a timestamp)
-        self.run_dir = ddp.main_first(self.dist, lambda: prepare_run_dir(config), share=True)
+        # rank 0 alone owns (and locks) the run folder; the others learn its path (the default one holds a timestamp)
+        self.lock: FileLock | None = None
+        self.run_dir = ddp.main_first(self.dist, self._open_run_dir, share=True)
+        self._resume_notes: list[str] = []
+        # rank 0 reads and checks the checkpoint --resume continues from and sends it to the others
+        self._resume_from: tuple[Path, dict[str, Any]] | None = (
+            ddp.main_first(self.dist, self._find_resume_checkpoint, share=True) if config.resume else None)
         self.optimizer = build_optimizer(config.optim, self.model.param_groups())
         self.step = 0
         self.train_seconds = 0.0
@@ -99,6 +107,10 @@ class Trainer:
         if config.resume:
             self._restore()
 
+    def _open_run_dir(self) -> Path:
+        self.run_dir, self.lock = prepare_run_dir(self.config)
+        return self.run_dir
+
     # ------------------------------------------------------------------------------------------- state
     def _payload(self) -> dict[str, Any]:
         return {
@@ -106,6 +118,8 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "rng": {"torch": torch.get_rng_state(), "data": self.datamanager.generator.get_state(),
                     "jitter": self.jitter.get_state()},
+            # the run's identity: a checkpoint is refused by any run that differs in a field --resume must keep
+            "config": json.dumps(serialize.to_dict(self.config)),
             "trainer": {"train_seconds": self.train_seconds, "reset_step": self.reset_step,
                         "nonfinite_total": self.nonfinite_total, "method": self.config.method_name,
                         "world_size": self.dist.world_size,
@@ -114,30 +128,53 @@ class Trainer:
                         "ndc": self.datamanager.plan.ndc},
         }
 
+    def state_finite(self) -> bool:
+        """Every floating-point parameter and buffer of the model is finite."""
+        # isfinite per tensor, not a norm: the norm of large finite values overflows float32
+        flags = [torch.isfinite(t.detach()).all() for t in (*self.model.parameters(), *self.model.buffers())
+                 if t.is_floating_point() and t.numel()]
+        return bool(torch.stack(flags).all()) if flags else True
+
     def save(self, any_rank: bool = False) -> Path | None:
         """Write a checkpoint of the current step (rank 0 only, unless ``any_rank``: every rank holds the same
-        model, so a surviving rank can write it when rank 0 is gone)."""
+        model, so a surviving rank can write it when rank 0 is gone). A non-finite model is never written (it
+        would replace the last good one as the newest, and --resume, eval and render would pick it up)."""
         if not (self.dist.is_main or any_rank):
             return None
+        if not self.state_finite():
+            last = self.last_checkpoint.name if self.last_checkpoint else "none written yet"
+            raise TrainingDiverged(f"training diverged: the model holds non-finite values at step {self.step}, "
+                                   f"not saved; last good checkpoint: {last}")
         t0 = time.perf_counter()
         self.last_checkpoint = ckpt.save_checkpoint(self.run_dir, self.step, self._payload(),
                                                     self.config.keep_checkpoints)
         self.logger.event(self.step, f"checkpoint {self.last_checkpoint.name} ({time.perf_counter() - t0:.2f} s)")
         return self.last_checkpoint
 
-    def _load_latest(self) -> tuple[Path | None, dict[str, Any] | None]:
-        path = ckpt.latest_checkpoint(self.run_dir)
-        if path is None:
-            return None, None
-        # under torchrun rank 0 reads the file and sends it to the others (on CPU: no shared filesystem needed)
-        return path, ckpt.load_checkpoint(path, map_location="cpu" if self.dist.enabled else self.device)
+    def _find_resume_checkpoint(self) -> tuple[Path, dict[str, Any]] | None:
+        """The checkpoint --resume continues from, checked against this run before anything is logged: a foreign
+        or damaged checkpoint is refused while the run folder is still as it was (an unreadable newest one is set
+        aside, with a warning, in favour of the next older)."""
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RunWarning)
+            found = ckpt.newest_readable(self.run_dir, set_aside=True,
+                                         map_location="cpu" if self.dist.enabled else self.device)
+        self._resume_notes = [str(w.message) for w in caught]
+        for w in caught:
+            warnings.warn(w.message, w.category, stacklevel=3)
+        if found is not None:
+            ckpt.check_matches(*found, serialize.to_dict(self.config), self.model)
+        return found
 
     def _restore(self) -> None:
-        path, data = ddp.main_first(self.dist, self._load_latest, share=True)
-        if path is None or data is None:
+        for note in self._resume_notes:  # each skipped checkpoint, now that events.log is open
+            self.logger.event(0, note)
+        if self._resume_from is None:
             self.logger.event(0, "--resume: no checkpoint yet, starting from step 0")
             return
-        ckpt.load_model_state(self.model, data["model"])
+        path, data = self._resume_from
+        self._resume_from = None
+        ckpt.load_model_state(self.model, data["model"], source=path)
         self.model.to(self.device)
         self.optimizer = build_optimizer(self.config.optim, self.model.param_groups())
         self.optimizer.load_state_dict(data["optimizer"])
@@ -312,6 +349,8 @@ class Trainer:
                     raise self._rank_lost(exc) from None
         finally:
             ddp.shutdown(self.dist)
+            if self.lock is not None:
+                self.lock.release()
 
     def _rank_lost(self, exc: ddp.RankLost) -> ddp.RankLost:
         """Another process stopped mid-step: write the last completed step (the parameters are those after it; a
@@ -320,7 +359,7 @@ class Trainer:
         if not self._events_this_step:
             try:
                 path = self.save(any_rank=True)
-            except OSError:
+            except (OSError, UserError):  # disk full, or a model that is no longer finite
                 path = None
         path = path or self.last_checkpoint or ckpt.latest_checkpoint(self.run_dir)
         where = f"checkpoint {path.name} holds step {ckpt.checkpoint_step(path)}" if path else "no checkpoint yet"
@@ -393,6 +432,8 @@ class Trainer:
         self.save()
         if self.dist.is_main:
             final = self.evaluate_psnr(cfg.eval_images)
+            if stop:  # a signal during the final evaluation: the final checkpoint is written, stop now
+                raise Interrupted(stop[0], self.last_checkpoint)
             self.logger.scalars(self.step, self.train_seconds, {"test_psnr": final, "final": 1.0})
         self.logger.close()
         return self.run_dir

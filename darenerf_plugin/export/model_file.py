@@ -68,7 +68,7 @@ from torch import nn
 
 from darenerf_plugin import __version__
 from darenerf_plugin.engine.checkpoint import load_model_state
-from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.errors import CheckpointError, ConfigError
 from darenerf_plugin.export import codec
 from darenerf_plugin.planes.base import PlaneParam
 from darenerf_plugin.planes.dare import DarePlanes
@@ -427,6 +427,6 @@ def load_model_file(model: nn.Module, path: Path, method: str | None = None) -> 
         raise ConfigError(f"{path}: holds a {mf.header.get('method')!r} model, the run is {method!r}")
     try:
         load_model_state(model, mf.state)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+    except CheckpointError as exc:
+        raise ConfigError(f"{path}: {exc.problem}") from None
     return mf

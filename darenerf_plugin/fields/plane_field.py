@@ -24,6 +24,7 @@ signal has no 2-D wavelet transform; DaReNeRF's static variant keeps TensoRF's l
 """
 
 import dataclasses
+from collections.abc import Iterator
 from typing import Annotated, Any, Literal, Union
 
 import torch
@@ -32,6 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import builds
+from darenerf_plugin.configs.checks import at_least
 from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext, registered_name
 from darenerf_plugin.fields.mlp import ColorMLP, ColorMLPConfig
 from darenerf_plugin.kernels.plane_sampling import sample_plane_pairs
@@ -97,6 +99,11 @@ class PlaneFieldConfig(FieldConfig):
     """L1 weight after the first occupancy update (TensoRF: 4e-5)."""
     mlp: ColorMLPConfig = dataclasses.field(default_factory=ColorMLPConfig)
     """Colour MLP."""
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """Negative loss weights reward roughness instead of penalising it."""
+        for name in ("tv_spatial", "tv_temporal", "tv_time_axis_ratio", "l1_density", "l1_density_after_occupancy"):
+            yield from at_least(name, getattr(self, name), 0.0)
 
 
 @dataclasses.dataclass

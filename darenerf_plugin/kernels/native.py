@@ -5,6 +5,14 @@ It is compiled on first use with ``torch.utils.cpp_extension.load_inline`` (need
 about 30 s on 2 cores, then cached under ``$TORCH_EXTENSIONS_DIR``). If compilation is impossible the caller
 falls back to the pure-PyTorch ``embedding_bag`` path, after one warning; results agree to float round-off.
 Set ``DARENERF_NATIVE=0`` to never build it.
+
+The build never hangs. torch guards a build folder with a bare ``lock`` file (``FileBaton``) that a build killed
+by SIGKILL leaves behind, and every later load then sleeps on it forever. Builds here first take a kernel
+``flock`` of their own in the same folder (dropped by the kernel whatever ends the holder), so torch's ``lock``
+found while holding it can only be such a leftover and is removed, with a warning. A build still running in
+another process is waited for at most ``DARENERF_NATIVE_LOCK_TIMEOUT`` seconds (default 600), then the reference
+kernel is used, with a warning. A build prints one line while it compiles. The trainer loads the kernel before its
+clock starts, so neither the build nor the wait counts as training time.
 """
 
 from __future__ import annotations
@@ -12,12 +20,15 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor
+
+from darenerf_plugin.utils.locks import FileLock, LockHeld
 
 _SOURCES = [Path(__file__).with_name(n) for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp")]
 
@@ -55,35 +66,84 @@ def _cpu_flags() -> str:
     return platform.processor() or platform.machine()
 
 
+DEFAULT_LOCK_TIMEOUT = 600.0
+"""Seconds to wait for another process's build (a cold build takes about 30 s on 2 idle cores, minutes on a loaded
+machine)."""
+
+
+# -march=native: the build is cached per machine, so it may use this CPU's vector units (AVX-512 here)
+CFLAGS = ["-O3", "-fopenmp", "-march=native"]
+
+
+def build_folder(src: str | None = None) -> tuple[str, Path]:
+    """The extension's name and build folder (torch's: under ``$TORCH_EXTENSIONS_DIR`` when set).
+
+    The name's key holds the sources, the flags, the CPU's feature flags (a cache copied to another CPU is never
+    reused) and the torch installation compiled against (its path and version), so that virtual environments
+    sharing one cache folder do not rebuild over each other's module.
+    """
+    from torch.utils import cpp_extension
+
+    src = "\n".join(p.read_text() for p in _SOURCES) if src is None else src
+    key = src + " ".join(CFLAGS) + _cpu_flags() + torch.__version__ + os.path.dirname(torch.__file__)
+    name = f"darenerf_planes_cpu_{hashlib.sha1(key.encode()).hexdigest()[:12]}"
+    return name, Path(cpp_extension._get_build_directory(name, verbose=False))
+
+
+def _unavailable(why: str) -> None:
+    warnings.warn(f"native CPU plane-sampling kernel unavailable, using embedding_bag instead ({why})",
+                  RuntimeWarning, stacklevel=3)
+
+
 @functools.lru_cache(maxsize=1)
 def load() -> Any | None:
     """The compiled module, or None (with one warning) when it cannot be built."""
     if os.environ.get("DARENERF_NATIVE", "1") == "0":
         return None
     try:
-        from torch.utils.cpp_extension import load_inline
+        from torch.utils import cpp_extension
 
         _ninja_on_path()
         src = "\n".join(p.read_text() for p in _SOURCES)
-        # -march=native: the build is cached per machine, so it may use this CPU's vector units (AVX-512 here);
-        # the cache key includes the CPU's feature flags, so a cache copied to another CPU is never reused
-        cflags = ["-O3", "-fopenmp", "-march=native"]
-        digest = hashlib.sha1((src + " ".join(cflags) + _cpu_flags()).encode()).hexdigest()[:12]
-        return load_inline(
-            name=f"darenerf_planes_cpu_{digest}",
+        name, folder = build_folder(src)
+        timeout = float(os.environ.get("DARENERF_NATIVE_LOCK_TIMEOUT", DEFAULT_LOCK_TIMEOUT))
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        _unavailable(f"{type(exc).__name__}: {first}")
+        return None
+    guard = FileLock(folder / "darenerf-build.lock")
+    try:
+        guard.acquire(timeout=timeout)
+    except LockHeld as held:
+        _unavailable(f"another process ({held.holder or 'unknown'}) has been building it in {folder} for over "
+                     f"{timeout:g} s; set DARENERF_NATIVE_LOCK_TIMEOUT to wait longer")
+        return None
+    except OSError as exc:
+        _unavailable(f"cannot lock its build folder {folder}: {exc.strerror or exc}")
+        return None
+    try:
+        stale = folder / "lock"
+        if stale.exists():  # torch's own baton, left by a build that was killed: nobody else builds while we hold
+            stale.unlink(missing_ok=True)
+            warnings.warn(f"removed a stale build lock left by a killed build: {stale}", RuntimeWarning, stacklevel=2)
+        if not (folder / f"{name}.so").exists():
+            print(f"darenerf: compiling the CPU kernel, once (cached in {folder})", file=sys.stderr, flush=True)
+        return cpp_extension.load_inline(
+            name=name,
             cpp_sources=[src],
             functions=["plane_sample", "plane_sample_backward", "plane_pair_sample", "plane_pair_sample_backward",
                        "dtcwt_l1_analysis", "dtcwt_l1_synthesis", "temporal_median_u8", "isg_weights",
                        "ist_weights"],
-            extra_cflags=cflags,
+            extra_cflags=CFLAGS,
             extra_ldflags=["-fopenmp"],
             verbose=False,
         )
     except Exception as exc:  # no compiler / ninja: the pure-PyTorch path is used
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        warnings.warn(f"native CPU plane-sampling kernel unavailable, using embedding_bag instead "
-                      f"({type(exc).__name__}: {first})", RuntimeWarning, stacklevel=2)
+        _unavailable(f"{type(exc).__name__}: {first}")
         return None
+    finally:
+        guard.release()
 
 
 class PlaneSample(torch.autograd.Function):

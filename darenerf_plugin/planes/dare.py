@@ -22,11 +22,13 @@ everything downstream (sampling, fusion, TV) is HexPlane's / TensoRF's on the de
 from __future__ import annotations
 
 import dataclasses
+from typing import Iterator
 
 import torch
 from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import builds
+from darenerf_plugin.configs.checks import at_least
 from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig, Window, resample_window
 from darenerf_plugin.planes.masks import kept_count, kept_fraction, mask_loss, straight_through_mask
 from darenerf_plugin.wavelets import Biort, QShift, dtcwt_forward, dtcwt_inverse
@@ -52,6 +54,10 @@ class DarePlaneConfig(PlaneParamConfig):
     """Mask the lowpass (approximation) coefficients too, not only the 12 wavelet maps."""
     mask_init: float = 1.0
     """Initial mask logit (> 0 keeps everything; sigmoid(1) = 0.73 as in MWN)."""
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """A negative mask weight would reward keeping every coefficient."""
+        yield from at_least("mask_weight", self.mask_weight, 0.0)
 
     def size_multiple(self) -> int:
         return 2 ** self.levels

@@ -8,7 +8,7 @@ from pathlib import Path
 from collections.abc import Callable
 from typing import IO
 
-from darenerf_plugin.errors import DataError
+from darenerf_plugin.errors import DataError, FileError
 
 
 def _umask() -> int:
@@ -24,8 +24,11 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
     ``path`` (``os.replace`` is atomic on POSIX and Windows). A crash at any point leaves ``path`` untouched.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise FileError(path, None, f"cannot write ({exc.strerror or exc})") from None
     try:
         os.fchmod(fd, 0o644 & ~_umask())  # mkstemp creates 0600; give the file the usual permissions
         with os.fdopen(fd, "wb") as fh:
@@ -33,11 +36,15 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        os_error = _os_error_in(exc)
+        if os_error is not None:  # disk full, quota, file-size limit: the old content is still in place
+            raise FileError(path, None, f"cannot write ({os_error.strerror or os_error}); its previous content is "
+                                        "unchanged") from None
         raise
     try:  # make the rename itself durable
         dir_fd = os.open(path.parent, os.O_RDONLY)
@@ -47,6 +54,16 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
             os.close(dir_fd)
     except OSError:
         pass
+
+
+def _os_error_in(exc: BaseException | None) -> OSError | None:
+    """The OSError behind ``exc`` (writers such as torch.save re-raise a failed write as another type)."""
+    seen = 0
+    while exc is not None and seen < 10:
+        if isinstance(exc, OSError):
+            return exc
+        exc, seen = exc.__cause__ or exc.__context__, seen + 1
+    return None
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -1,0 +1,49 @@
+"""Helpers of the robustness tests: run a console script in-process and check that it failed cleanly (exit status,
+one line naming the file / field / flag, no traceback, nothing written)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Callable
+
+import pytest
+
+# a run small enough to train in about a second per step on a loaded CPU
+MICRO = ["--datamanager.batch-size", "64", "--model.grid.init-voxels", "4096", "--model.grid.final-voxels", "13824",
+         "--model.grid.upsample-steps", "2", "--model.occupancy.update-steps", "2", "--eval-images", "1",
+         "--threads", "1", "--log-every", "1"]
+
+
+def tree(root: Path) -> list[str]:
+    """Every path under ``root`` (relative), sorted: what a failed command must leave unchanged."""
+    return sorted(str(p.relative_to(root)) for p in Path(root).rglob("*")) if Path(root).exists() else []
+
+
+@pytest.fixture
+def cli(capsys, monkeypatch) -> Callable[..., tuple[int, str, str]]:
+    """``cli(entrypoint, prog, argv) -> (exit status, stdout, stderr)`` for an entry point reading sys.argv."""
+
+    def call(entrypoint: Callable[..., None], prog: str, argv: list[str]) -> tuple[int, str, str]:
+        monkeypatch.setattr(sys, "argv", [prog, *map(str, argv)])
+        code = 0
+        try:
+            entrypoint()
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return call
+
+
+def assert_one_line_error(code: int, err: str, prog: str, *needles: str, status: int = 2) -> str:
+    """The command failed with ``status`` and printed exactly one line, ``prog: error: ...``, holding every needle."""
+    lines = [x for x in err.splitlines() if x.strip() and not x.startswith("warning: ")]
+    assert code == status, err
+    assert "Traceback" not in err, err
+    assert len(lines) == 1, err
+    assert lines[0].startswith(f"{prog}: error: "), lines[0]
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]

@@ -1,0 +1,66 @@
+"""Flags that can only produce garbage are refused before anything is read or written, naming the flag; a model
+that turned non-finite is never saved over the last good checkpoint."""
+
+import pytest
+import torch
+
+from darenerf_plugin.cli.train import build_config, entrypoint
+from darenerf_plugin.configs.checks import config_problems
+from darenerf_plugin.engine.train_config import TrainConfig
+from darenerf_plugin.engine.trainer import Trainer
+from darenerf_plugin.errors import TrainingDiverged
+
+from .conftest import MICRO, assert_one_line_error, tree
+
+BAD_FLAGS = [
+    (["--optim.lr-grid", "nan"], "--optim.lr-grid must be a finite number, got nan"),
+    (["--optim.lr-net", "inf"], "--optim.lr-net must be a finite number, got inf"),
+    (["--optim.lr-grid", "-0.1"], "--optim.lr-grid must be >= 0.0, got -0.1"),
+    (["--model.field.tv-spatial", "nan"], "--model.field.tv-spatial must be a finite number"),
+    (["--model.field.l1-density", "-1"], "--model.field.l1-density must be >= 0.0"),
+    (["--optim.betas", "0.9", "1.5"], "--optim.betas must both be in [0, 1)"),
+    (["--optim.eps", "0"], "--optim.eps must be > 0"),
+    (["--eval-chunk", "0"], "--eval-chunk must be >= 1, got 0"),
+    (["--log-every", "0"], "--log-every must be >= 1, got 0"),
+    (["--keep-checkpoints", "0"], "--keep-checkpoints must be >= 1"),
+    (["--max-steps", "0"], "--max-steps must be >= 1"),
+    (["--train-chunk", "-5"], "--train-chunk must be -1 (automatic)"),
+]
+
+
+@pytest.mark.parametrize("flags,needle", BAD_FLAGS, ids=[" ".join(f) for f, _ in BAD_FLAGS])
+def test_bad_flag_is_refused_at_start(flags, needle, static_scene, tmp_path, cli):
+    out = tmp_path / "run"
+    before = tree(static_scene)
+    code, _, err = cli(entrypoint, "darenerf-train",
+                       ["tensorf", "--data", static_scene, "--output-dir", out, *MICRO, *flags])
+    assert_one_line_error(code, err, "darenerf-train", needle)
+    assert not out.exists() and tree(static_scene) == before
+
+
+def test_nested_and_plugin_configs_are_walked():
+    """The finite rule reaches every nested config (plugins included) without per-field code."""
+    cfg = TrainConfig()
+    cfg.datamanager.train_fraction = float("nan")
+    cfg.optim.betas = (0.9, float("inf"))
+    found = list(config_problems(cfg))
+    assert "--datamanager.train-fraction must be a finite number, got nan" in found
+    assert "--optim.betas must be a finite number, got inf" in found
+
+
+def test_non_finite_model_is_never_saved(static_scene, tmp_path):
+    cfg = build_config("tensorf", ["--data", str(static_scene), "--output-dir", str(tmp_path / "run"), *MICRO,
+                                   "--max-steps", "1"])
+    trainer = Trainer(cfg, quiet=True)
+    trainer.train()
+    ckpts = sorted((tmp_path / "run" / "checkpoints").iterdir())
+    assert [p.name for p in ckpts] == ["step-000000001.pt"]
+    good = ckpts[0].read_bytes()
+    with torch.no_grad():
+        next(trainer.model.parameters()).view(-1)[0] = float("inf")
+    trainer.step = 2
+    with pytest.raises(TrainingDiverged, match="non-finite values at step 2, not saved; last good checkpoint: "
+                                               "step-000000001.pt"):
+        trainer.save()
+    assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir()) == ["step-000000001.pt"]
+    assert ckpts[0].read_bytes() == good
