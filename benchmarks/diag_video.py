@@ -228,7 +228,31 @@ def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, ch
         result["test_accumulation_mean"] = round(float(acc_all.mean()), 4)
         if model.occupancy.active:
             result["occupied_fraction"] = round(float(model.occupancy.grid.float().mean()), 4)
+        if model.context.dynamic:
+            result["occupancy_culling"] = occupancy_culling(model, t_count)
     return result, loaded
+
+
+def occupancy_culling(model, num_frames: int) -> dict:
+    """What the run's occupancy rule culls: the occupancy grid recomputed now, over the rule's times (the config's
+    ``num_times``) and over every training frame's time, at the model's current resolution. A voxel occupied at
+    some frame but not at the rule's times is real content the rule would cull."""
+    occ_cfg = model.config.occupancy
+    state = model.field.prepare()
+    reso = tuple(min(int(r), occ_cfg.max_reso) for r in model.reso.tolist())
+    step, _ = model._step_and_samples()
+    grids = {}
+    for label, times in (("rule", model.occupancy_times()), ("every frame", torch.linspace(-1, 1, num_frames))):
+        g = type(model.occupancy)()
+        g.update(lambda x, t: model.field.density(state, x, t), reso, step, model.config.distance_scale,
+                 occ_cfg.threshold, times)
+        grids[label] = g.grid if g.active else torch.zeros(reso, dtype=torch.bool)
+    missed = grids["every frame"] & ~grids["rule"]
+    return {"reso": list(reso), "rule_times": len(model.occupancy_times()), "frames": num_frames,
+            "occupied_rule": round(float(grids["rule"].float().mean()), 4),
+            "occupied_every_frame": round(float(grids["every frame"].float().mean()), 4),
+            "culled_real_voxels": int(missed.sum()),
+            "culled_share_of_occupied": round(float(missed.sum()) / max(1, int(grids["every frame"].sum())), 5)}
 
 
 def main() -> None:
@@ -300,6 +324,8 @@ def main() -> None:
         vals = list(summary["test_psnr_per_frame"].values())
         print(f"  test PSNR mean {summary['test_psnr_mean']:.2f}, per frame min {min(vals):.2f} max {max(vals):.2f}; "
               f"depth 5/50/95 % {summary['test_depth_5_50_95']}, accumulation {summary['test_accumulation_mean']}")
+    if "occupancy_culling" in summary:
+        print(f"  occupancy now: {summary['occupancy_culling']}")
     if "weights" in summary:
         for kind, w in summary["weights"].items():
             print(f"  {kind}: camera share {w['camera_share']}, frame share {w['frame_share_min_max']}, "

@@ -77,6 +77,11 @@ class Field(nn.Module, abc.ABC):
         ((2, 3) in [-1, 1]) when the scene box shrinks. Returns True if parameters were replaced."""
         return False
 
+    def time_knots(self) -> int:
+        """How many time nodes the field interpolates between over t in [-1, 1] (1 for a static field): a dynamic
+        field's density is piecewise linear in time between evenly spaced nodes."""
+        return 1
+
     def on_occupancy_update(self, count: int) -> None:
         """Called after the n-th occupancy-grid update (TensoRF lowers its L1 weight after the first)."""
 

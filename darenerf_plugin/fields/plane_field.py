@@ -193,6 +193,10 @@ class PlaneField(Field):
         partner_axes = [(3, v) for v in PARTNER_AXES]
         return _sample_pairs(state.planes[group], state.partners[group], points, list(PLANE_AXES), partner_axes)
 
+    def time_knots(self) -> int:
+        # the ZT / YT / XT planes are sampled with align_corners=True: node i of T sits at t = -1 + 2 i / (T - 1)
+        return int(self.time_reso) if self.dynamic else 1
+
     def density(self, state: PlaneFieldState, x: Tensor, t: Tensor | None) -> Tensor:
         fused = self._fused(state, "density", x, t)
         if self.density_weights is not None:

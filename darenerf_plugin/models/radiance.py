@@ -56,7 +56,11 @@ class OccupancyConfig:
     threshold: float = 1e-4
     """Opacity above which a voxel counts as occupied (TensoRF alpha_mask_thre)."""
     num_times: int = 8
-    """Dynamic scenes: the density is maximised over this many evenly spaced times."""
+    """Dynamic scenes: the density is maximised over this many evenly spaced times; 0 = at every node of the
+    current time grid. The density is piecewise linear in time between those nodes (the spatio-temporal planes
+    are interpolated linearly in t, and the activation is monotone), so its maximum over all times lies on a node
+    and 0 culls nothing that is occupied at any time; a fixed count can cull content that moves between the
+    sampled times."""
     shrink_box: bool = True
     """At the first update, shrink the scene box to the occupied voxels (TensoRF does; not for NDC scenes)."""
 
@@ -166,11 +170,18 @@ class RadianceModel(Model):
             return (self.context.far - self.context.near) / n, n
         return step, n
 
+    def occupancy_times(self) -> Tensor:
+        """The times in [-1, 1] the occupancy grid maximises the density over (see OccupancyConfig.num_times)."""
+        n = self.config.occupancy.num_times
+        if n <= 0:
+            n = self.field.time_knots()
+        return torch.linspace(-1, 1, max(n, 1))
+
     @torch.no_grad()
     def update_occupancy(self, shrink: bool, step: int) -> list[str]:
         state = self.field.prepare()
         reso = tuple(min(int(r), self.config.occupancy.max_reso) for r in self.reso.tolist())
-        times = torch.linspace(-1, 1, self.config.occupancy.num_times) if self.context.dynamic else None
+        times = self.occupancy_times() if self.context.dynamic else None
         # opacity over one sampling step, as the renderer will see it (in NDC the step is in t units)
         world_step, _ = self._step_and_samples()
         ok = self.occupancy.update(lambda x, t: self.field.density(state, x, t), reso, world_step,
