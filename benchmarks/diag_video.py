@@ -23,17 +23,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from darenerf_plugin.data.datamanager import DataManager, DataManagerConfig, make_rays
+from darenerf_plugin.data.datamanager import DataManager
 from darenerf_plugin.data.importance import HierarchicalSamplerConfig, build_table
 from darenerf_plugin.data.video_cache import VideoFrameSource
 from darenerf_plugin.eval.metrics import psnr
-from darenerf_plugin.kernels.rays import ray_box_intersect
+from darenerf_plugin.kernels.rays import pixel_rays
 
 
 # ------------------------------------------------------------------------------------------------ geometry
@@ -71,8 +70,6 @@ def frustum_inside_fraction(data, plan, i: int, near_z: float, far_z: float, n: 
     cols = torch.linspace(0, w - 1, n).round().long().repeat(n)
     img = torch.full_like(rows, i)
     cam = data.cameras
-    from darenerf_plugin.kernels.rays import pixel_rays, ndc_rays
-
     o, d = pixel_rays(cam.c2w[img], cam.fx[img], cam.fy[img], cam.cx[img], cam.cy[img], cols, rows)
     z = torch.linspace(near_z, far_z, n, dtype=torch.float64)
     # d has z-component -1 in camera space for pinhole rays: distance along d of z-depth z is z / (-d_cam.z) = z
@@ -104,8 +101,10 @@ def plot_geometry(path: Path, data, names, bounds, plan, occupancy=None) -> None
             proj = grid.any(dim=1).float().numpy() if ax_i == 0 else grid.any(dim=0).float().numpy()
             ax.imshow(proj, origin="lower", cmap="Greys", alpha=0.5, aspect="auto",
                       extent=(float(aabb[0, 2]), float(aabb[1, 2]), float(aabb[0, ax_i]), float(aabb[1, ax_i])))
-        ax.plot([box[0, 2], box[1, 2], box[1, 2], box[0, 2], box[0, 2]],
-                [box[0, ax_i], box[0, ax_i], box[1, ax_i], box[1, ax_i], box[0, ax_i]], "k-", lw=1.5, label="box")
+        if not plan.ndc:  # an NDC box is in NDC units, not in this world frame (its share is in the table)
+            ax.plot([box[0, 2], box[1, 2], box[1, 2], box[0, 2], box[0, 2]],
+                    [box[0, ax_i], box[0, ax_i], box[1, ax_i], box[1, ax_i], box[0, ax_i]], "k-", lw=1.5,
+                    label="box")
         for c, name in enumerate(names):
             i = c * frames
             nz, fz = (bounds[c] if bounds is not None else (plan.near, plan.far))
@@ -154,9 +153,11 @@ def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: 
         # how concentrated the draws are: the share of the top 5 % of pixels of one camera
         w0 = table.weights(0).ravel()
         top = np.sort(w0)[::-1]
+        top5 = float(top[: max(1, len(top) // 20)].sum() / top.sum())
         summary[kind] = {"camera_share": dict(zip(names, share_cam.round(4).tolist())),
-                         "frame_share_min_max": [round(float(share_frame.min()), 4), round(float(share_frame.max()), 4)],
-                         "top5pct_pixels_share_cam0": round(float(top[: max(1, len(top) // 20)].sum() / top.sum()), 4),
+                         "frame_share_min_max": [round(float(share_frame.min()), 4),
+                                                 round(float(share_frame.max()), 4)],
+                         "top5pct_pixels_share_first_camera": round(top5, 4),
                          "image": f"weights_{kind}.png (rows: cameras; columns: frames {picks}; each row scaled "
                                   "to its camera's maximum)"}
     return summary
@@ -329,7 +330,7 @@ def main() -> None:
     if "weights" in summary:
         for kind, w in summary["weights"].items():
             print(f"  {kind}: camera share {w['camera_share']}, frame share {w['frame_share_min_max']}, "
-                  f"top 5 % pixels {w['top5pct_pixels_share_cam0']:.1%} of cam 0's weight")
+                  f"top 5 % pixels {w['top5pct_pixels_share_first_camera']:.1%} of the first training camera's weight")
     print(f"figures and summary.json in {out}")
 
 

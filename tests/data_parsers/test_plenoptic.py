@@ -274,8 +274,9 @@ def test_detection(video_scene, tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ kitchen (shared)
-def test_kitchen(shared_data, tmp_path):
-    root = shared_data / "plenoptic" / "kitchen"
+@pytest.mark.parametrize("scene", ["kitchen", "studio"])
+def test_shared_video_scene(shared_data, tmp_path, scene):
+    root = shared_data / "plenoptic" / scene
     parser = config(root, tmp_path).setup()
     train, test = parser.get_outputs("train"), parser.get_outputs("test")
     assert train.metadata["cameras"] == [f"cam{i:02d}" for i in range(6)]
@@ -295,6 +296,12 @@ def test_kitchen(shared_data, tmp_path):
                                atol=1e-5)
     test.images.load_all()
     np.testing.assert_array_equal(test.images.image(17), decoded(root / "cam00.mp4")[17])
+    # the scene's content (the renderer's bounding box of its objects) lies inside the world-space scene box
+    bbox = np.array(json.loads((root / "meta.json").read_text())["scene_content_bbox_world"])
+    corners = np.array([[bbox[i, 0], bbox[j, 1], bbox[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    inside = corners @ t[:3, :3].T + t[:3, 3]
+    box = train.scene_box.double().numpy()
+    assert (inside >= box[0]).all() and (inside <= box[1]).all()
 
 
 def test_kitchen_ndc_rays_of_one_point_meet(shared_data, tmp_path):
