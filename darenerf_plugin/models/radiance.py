@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import torch
@@ -63,6 +64,10 @@ class OccupancyConfig:
     sampled times."""
     shrink_box: bool = True
     """At the first update, shrink the scene box to the occupied voxels (TensoRF does; not for NDC scenes)."""
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        if self.num_times < 0:
+            yield "num_times", f"must be >= 0 (0 = every node of the time grid), got {self.num_times}"
 
 
 @dataclasses.dataclass
@@ -173,7 +178,7 @@ class RadianceModel(Model):
     def occupancy_times(self) -> Tensor:
         """The times in [-1, 1] the occupancy grid maximises the density over (see OccupancyConfig.num_times)."""
         n = self.config.occupancy.num_times
-        if n <= 0:
+        if n == 0:
             n = self.field.time_knots()
         return torch.linspace(-1, 1, max(n, 1))
 

@@ -57,3 +57,11 @@ def test_time_nodes_follow_the_time_grid_through_upsampling():
     model.field.resample(tuple(model.reso.tolist()), 21)
     assert model.field.time_knots() == int(model.field.time_reso) >= 21
     assert len(model.occupancy_times()) == model.field.time_knots()
+
+
+def test_negative_time_count_is_refused_naming_the_flag():
+    from darenerf_plugin.configs.checks import config_problems
+
+    problems = list(config_problems(RadianceModelConfig(occupancy=OccupancyConfig(num_times=-1)), ("model",)))
+    assert problems == ["--model.occupancy.num-times must be >= 0 (0 = every node of the time grid), got -1"]
+    assert not list(config_problems(RadianceModelConfig(occupancy=OccupancyConfig(num_times=0)), ("model",)))
