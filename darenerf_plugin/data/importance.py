@@ -153,7 +153,12 @@ def _kernels():
 
 
 def _tensor(a: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(a))
+    """A tensor view of (a contiguous copy of) ``a``; read-only memmap tiles are fine: the kernels only read."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return torch.from_numpy(np.ascontiguousarray(a))
 
 
 def median_image(frames: np.ndarray, budget: int) -> np.ndarray:

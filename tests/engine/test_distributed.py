@@ -20,7 +20,8 @@ from darenerf_plugin.engine import distributed as ddp
 BIN = Path(sys.executable).parent
 STEPS = 24
 BATCH = 128
-ARGS = ["--max-steps", str(STEPS), "--checkpoint-every", "4", "--keep-checkpoints", "2", "--threads", "1",
+# on CPU with gloo whatever the machine (two ranks need two GPUs under NCCL)
+ARGS = ["--device", "cpu", "--preset", "quick", "--max-steps", str(STEPS), "--checkpoint-every", "4", "--keep-checkpoints", "2", "--threads", "1",
         "--datamanager.batch-size", str(BATCH), "--model.grid.init-voxels", "4096",
         "--model.grid.final-voxels", "13824", "--model.grid.upsample-steps", "6", "12",
         "--model.occupancy.update-steps", "4", "10", "--model.grid.time-init", "4", "--model.grid.time-final", "6",

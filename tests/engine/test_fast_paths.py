@@ -11,7 +11,7 @@ from darenerf_plugin.engine.pipeline import Pipeline
 from darenerf_plugin.engine.trainer import Trainer
 from darenerf_plugin.launch import build_config
 
-SMALL = ["--max-steps", "6", "--threads", "1", "--datamanager.batch-size", "64", "--model.grid.init-voxels", "4096",
+SMALL = ["--preset", "quick", "--max-steps", "6", "--threads", "1", "--datamanager.batch-size", "64", "--model.grid.init-voxels", "4096",
          "--model.grid.final-voxels", "4096", "--eval-images", "1", "--log-every", "1", "--checkpoint-every", "100"]
 
 
@@ -44,7 +44,7 @@ def _train(scene, tmp_path, name, *extra):
 
 
 def test_bf16_autocast_trains_close_to_fp32(dynamic_scene, tmp_path):
-    fp32, m32 = _train(dynamic_scene, tmp_path, "fp32")
+    fp32, m32 = _train(dynamic_scene, tmp_path, "fp32", "--mixed-precision", "off")  # (auto = bf16 on CUDA)
     bf16, m16 = _train(dynamic_scene, tmp_path, "bf16", "--mixed-precision", "bf16")
     assert all(torch.isfinite(torch.tensor(m["loss"])) for m in m16) and len(m16) == 6
     assert all(m["rays_per_sec"] > 0 for m in m16)
