@@ -27,10 +27,13 @@ def main(argv: list[str] | None = None) -> None:
         print(_usage())
         return
     cfg = build_config(argv[0], argv[1:])
+    from darenerf_plugin.engine.distributed import is_main_process
     from darenerf_plugin.engine.trainer import Trainer
 
-    from darenerf_plugin.engine.distributed import is_main_process
+    if cfg.viewer:
+        from darenerf_plugin.viewer.server import import_viser
 
+        import_viser()  # a missing viewer extra stops before the run folder is made
     trainer = Trainer(cfg)
     if not (cfg.viewer and is_main_process()):  # under torchrun the first process serves the viewer
         run = trainer.train()

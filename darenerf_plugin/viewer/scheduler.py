@@ -25,6 +25,8 @@ class ProgressiveConfig:
     """How long the camera must rest before the full-resolution image is rendered."""
     max_resolution: int = 512
     """Long side of the full-resolution image (at most the browser canvas's)."""
+    full_seconds: float = 8.0
+    """Wall time the full-resolution image may take at the measured speed (it is made smaller to fit)."""
     min_chunk: int = 256
     """Fewest rays rendered in one go."""
     max_chunk: int = 16384
@@ -97,6 +99,9 @@ class ViewRenderer:
         self.lock = threading.Lock()
         self.wake = threading.Condition(self.lock)
         self.views: dict[Any, _View] = {}
+        # the fraction of wall time rendering gets: 1 in a render thread of its own, the duty share beside
+        # training; image sizes are planned in wall time (speed x share x seconds)
+        self.time_share = 1.0
         self.job: RenderJob | None = None
         self._state: Any = None
         self._state_valid = False
@@ -136,19 +141,21 @@ class ViewRenderer:
         assert v.request is not None
         ch, cw = v.canvas
         full_side = max(16, min(self.config.max_resolution, max(ch, cw)))
-        full = image_size(v.request.aspect, float("inf"), full_side)
-        preview = image_size(v.request.aspect, self.speed.rays_per_sec * self.config.preview_seconds, full_side)
+        rate = self.speed.rays_per_sec * self.time_share
+        full = image_size(v.request.aspect, rate * self.config.full_seconds, full_side)
+        preview = image_size(v.request.aspect, rate * self.config.preview_seconds, full_side)
         return preview, full
 
     def _next_job(self, now: float) -> RenderJob | None:
-        """The job to work on: the current one unless its view moved on; else the most urgent view's."""
+        """The job to work on: the current one unless its view moved on (a coarse image is finished all the same,
+        so a camera that never rests still sees one now and then); else the most urgent view's."""
         with self.lock:
             if self.job is not None:
-                vid, version, _ = self.job.key
+                vid, version, level = self.job.key
                 v = self.views.get(vid)
-                if v is not None and v.version == version:
+                if v is not None and (v.version == version or level == PREVIEW):
                     return self.job
-                self.job = None  # the camera moved on: drop the half-rendered image
+                self.job = None  # the camera moved on: drop the half-rendered full image
             best = None
             for vid, v in self.views.items():
                 if v.request is None:
@@ -223,9 +230,11 @@ class ViewRenderer:
         with self.lock:
             self.job = None
             v = self.views.get(vid)
-            if v is None or v.version != version:
+            if v is None:
                 return
-            v.shown_version, v.shown_level = version, level
+            if v.version == version:
+                v.shown_version, v.shown_level = version, level
+            # else: a coarse image of a camera that has moved on since; shown, and the newest view is still due
         self.send(vid, img, job)
         self.images_sent += 1
         self.last = {"view": vid, "level": "full" if level == FULL else "preview", "height": job.height,

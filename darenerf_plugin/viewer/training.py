@@ -35,6 +35,7 @@ class TrainingViewer:
         self.viewer = Viewer(trainer.model, trainer.datamanager, config, trainer.run_dir,
                              title=f"{cfg.method_name} · {cfg.data.name} · training", training=True)
         self.duty = DutyCycle(duty_share_for(max_slowdown))
+        self.viewer.renderer.time_share = self.duty.share
         self._seen_seconds = trainer.train_seconds
         self._refreshed_at = time.monotonic()
         self._chained = trainer.on_step
@@ -66,15 +67,18 @@ class TrainingViewer:
     def _paused(self, trainer: Any, step: int) -> None:
         """Hold the training loop while paused, rendering freely; SIGINT / SIGTERM still stop the run."""
         self.viewer.training_status(step, trainer.config.max_steps, trainer.last_scalars, force=True)
+        self.viewer.renderer.time_share = 1.0  # while paused the renderer has the machine to itself
         while self.viewer.paused.is_set() and not trainer.stop_requested and not self.viewer.stopped.is_set():
             if self.viewer.renderer.work(0.05) == 0.0:
                 time.sleep(0.05)
+        self.viewer.renderer.time_share = self.duty.share
         self.viewer.training_status(step, trainer.config.max_steps, trainer.last_scalars, force=True)
 
     def linger(self) -> None:
         """After training: keep serving the trained run (rendering in its own thread) until Ctrl-C."""
         t = self.trainer
         self.viewer.training_status(t.step, t.config.max_steps, t.last_scalars, force=True)
+        self.viewer.renderer.time_share = 1.0
         self.viewer.start_render_thread()
         print(f"[darenerf] training finished; the viewer stays at {self.url} (Ctrl-C to exit)", flush=True)
         try:

@@ -176,3 +176,24 @@ def test_serve_thread_renders_and_stops():
         r.wake.notify_all()
     th.join(5)
     assert sent and sent[-1][1].shape == (16, 32, 3) and not th.is_alive()
+
+
+def test_a_camera_that_never_rests_still_gets_coarse_images():
+    r, sent = _renderer(preview_seconds=0.1, settle_seconds=30.0, max_resolution=256, min_chunk=16, max_chunk=16)
+    r.speed.rays_per_sec, r.speed.measured = 4000.0, True  # 400-ray preview, 16 rays per work() call
+    r.speed.smoothing = 0.0
+    for k in range(60):  # the camera moves before every slice of work
+        r.set_view("a", _req(x=k / 100))
+        r.work(1e-9)
+    assert len(sent) >= 2  # coarse images kept coming, each finished although its camera had moved on
+    assert all(img.shape[0] * img.shape[1] <= 420 for _, img, _ in sent)
+
+
+def test_image_sizes_follow_the_share_of_time_rendering_gets():
+    r, _ = _renderer(preview_seconds=0.1, full_seconds=1.0, max_resolution=4096)
+    r.speed.rays_per_sec, r.speed.measured = 20000.0, True
+    r.set_view("a", _req(aspect=1.0), canvas=(4096, 4096))
+    view = r.views["a"]
+    assert r._sizes(view) == ((45, 45), (141, 141))  # 2000 and 20000 pixels
+    r.time_share = 0.08  # beside training: the same wall time buys 8 % of the rays
+    assert r._sizes(view) == ((16, 16), (40, 40))

@@ -138,3 +138,40 @@ def test_view_command_errors(tmp_path):
     assert proc.returncode == 2 and "not a run folder" in proc.stderr and "Traceback" not in proc.stderr
     helptext = subprocess.run([str(exe), "--help"], capture_output=True, text=True, timeout=120).stdout
     assert "--port" in helptext and "--run" in helptext and "nerfstudio" in helptext
+
+
+def test_keyframes_placed_in_the_viewer_save_as_a_nerfstudio_camera_path(tiny_run):
+    import json
+    import types
+
+    from darenerf_plugin.engine.loading import load_run
+    from darenerf_plugin.errors import ConfigError
+    from darenerf_plugin.viewer.poses import viewer_to_c2w
+    from darenerf_plugin.viewer.server import Viewer, ViewerConfig
+
+    loaded = load_run(tiny_run, device="cpu")
+    viewer = Viewer(loaded.pipeline.model, loaded.pipeline.datamanager, ViewerConfig(port=_free_port()), tiny_run,
+                    "camera path test")
+    try:
+        with pytest.raises(ConfigError, match="at least 2 keyframes"):
+            viewer.save_camera_path("path")
+        poses = [(np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, -4.0])),
+                 (np.array([np.cos(0.3), 0.0, np.sin(0.3), 0.0]), np.array([1.0, 0.0, -4.0]))]
+        for k, (wxyz, pos) in enumerate(poses):
+            viewer.time = 0.5 * k
+            cam = types.SimpleNamespace(wxyz=wxyz, position=pos, fov=np.radians(50.0), aspect=1.25)
+            viewer._add_keyframe(types.SimpleNamespace(client=types.SimpleNamespace(camera=cam)))
+        viewer.path_fps.value, viewer.path_transition.value = 12, 0.5
+        with pytest.raises(ConfigError, match="camera path name"):
+            viewer.save_camera_path("../escape")
+        path = viewer.save_camera_path("orbit")
+        assert path == tiny_run / "camera_paths" / "orbit.json"
+        data = json.loads(path.read_text())
+        assert len(data["camera_path"]) == 6 and data["seconds"] == 0.5 and data["fps"] == 12
+        assert (data["render_width"], data["render_height"]) == (16, 16)  # the training images' size by default
+        np.testing.assert_allclose(np.array(data["keyframes"][1]["matrix"]).reshape(4, 4),
+                                   viewer_to_c2w(*poses[1]), atol=1e-12)
+        assert data["keyframes"][1]["render_time"] == 0.5 and data["keyframes"][0]["fov"] == pytest.approx(50.0)
+        assert data["camera_path"][3]["render_time"] == pytest.approx(0.25)
+    finally:
+        viewer.stop()
