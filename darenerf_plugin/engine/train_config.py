@@ -96,7 +96,7 @@ class TrainConfig:
     viewer: bool = False
     """Serve the web viewer while training (needs the viewer extra, ``pip install 'darenerf[viewer]'``): the
     render from the browser's camera, step, loss, PSNR and pause / resume; after the last step it keeps serving
-    the trained run until Ctrl-C. Rendering takes at most 8 % of the training time."""
+    the trained run until Ctrl-C. Rendering takes at most 4 % of the training time."""
     viewer_port: int = 7007
     """Port of the viewer (--viewer)."""
     viewer_host: str = "127.0.0.1"

@@ -50,8 +50,8 @@ class RenderSpeed:
 
 
 class DutyCycle:
-    """Render time allowed beside training: ``share`` of the training time, so that rendering stretches a training
-    step by at most about ``share`` (0.08: 8 %). Unused allowance is kept up to ``cap`` seconds (a burst of that
+    """Render time allowed beside training: ``share`` of the training time (0.04: 4 %; see :func:`duty_share_for`
+    for how it relates to the slowdown of a step). Unused allowance is kept up to ``cap`` seconds (a burst of that
     length at most); a chunk that overruns is paid back from later allowance."""
 
     def __init__(self, share: float, cap: float = 0.5):
@@ -250,8 +250,8 @@ class ViewRenderer:
 
 
 def duty_share_for(max_slowdown: float) -> float:
-    """The render share that keeps the stretch of a training step under ``max_slowdown`` with a margin for the
-    server's own work (websocket, image encoding on its threads): 80 % of it."""
-    return max(0.0, min(0.8 * max_slowdown, 0.9))
-
-
+    """The render share that keeps the stretch of a training step under ``max_slowdown``: 40 % of it. Rendering
+    costs training more than its own time: the steps after a render run slower (caches, allocator; measured in
+    BENCHMARKS.md, "The viewer beside training": render time 5-9 % of training time stretched steps by 14-18 % on a
+    loaded 2-core CPU), so the render time itself gets well under half the allowance."""
+    return max(0.0, min(0.4 * max_slowdown, 0.9))

@@ -123,13 +123,14 @@ def test_chunks_follow_the_budget_and_the_measured_speed():
     assert speed.rays_per_sec == 1000.0  # the first measurement replaces the guess
     speed.update(3000, 1.0)
     assert speed.rays_per_sec == 2000.0
-    r, _ = _renderer(settle_seconds=0.0, max_resolution=512, min_chunk=16, max_chunk=100000)
-    r.speed.rays_per_sec, r.speed.measured = 1e9, True
-    r.speed.smoothing = 0.0  # keep the speed fixed
-    r.speed.rays_per_sec = 5000.0
+    # the full image straight away (the preview would be as large), 512 x 256 rays
+    r, _ = _renderer(settle_seconds=0.0, max_resolution=512, preview_seconds=100.0, full_seconds=1000.0,
+                     min_chunk=16, max_chunk=100000)
+    r.speed.rays_per_sec, r.speed.measured, r.speed.smoothing = 1000.0, True, 0.0
     r.set_view("a", _req())
-    r.work(0.02)
-    assert 50 <= r.model.chunks[0] <= 100  # what is left of 0.02 s at 5000 rays/s once the job's rays are made
+    r.work(10.0)
+    # the first chunk is what is left of 10 s at 1000 rays/s once the job's rays are made (allowing a 1 s stall)
+    assert 9000 <= r.model.chunks[0] <= 10000 and sum(r.model.chunks) == 512 * 256
 
 
 def test_duty_cycle_bounds_render_time_by_the_share_of_training():

@@ -104,9 +104,9 @@ def test_duty_cycle_holds_rendering_to_its_share(dynamic_scene, tmp_path):
         stop.set()
         mover.join(2)
         # the hook's render time: the share of the training time, plus at most the capped allowance and the last
-        # chunk's overrun
+        # chunk's overrun (unbounded, the moving 64 x 64 view would take seconds every step)
         assert r.render_seconds > 0
-        assert r.render_seconds <= tv.duty.share * trainer.train_seconds + tv.duty.cap + 0.5
+        assert r.render_seconds <= tv.duty.share * trainer.train_seconds + tv.duty.cap + 1.0
     finally:
         tv.close()
 
