@@ -211,13 +211,14 @@ class ViewRenderer:
                 left = budget - (time.perf_counter() - t0)
             n = int(min(max(left * self.speed.rays_per_sec, self.config.min_chunk), self.config.max_chunk))
             t = time.perf_counter()
+            before = job.done_rays
             job.step(n, self._state)
             if job.batch.origins.device.type == "cuda":
                 import torch
 
                 torch.cuda.synchronize()
             dt = time.perf_counter() - t
-            self.speed.update(min(n, job.total_rays), dt)
+            self.speed.update(job.done_rays - before, dt)  # the rays rendered (the job's last chunk may be short)
             if job.finished:
                 self._finish(job)
         spent = time.perf_counter() - t0 if rendered else 0.0

@@ -198,3 +198,13 @@ def test_image_sizes_follow_the_share_of_time_rendering_gets():
     assert r._sizes(view) == ((45, 45), (141, 141))  # 2000 and 20000 pixels
     r.time_share = 0.08  # beside training: the same wall time buys 8 % of the rays
     assert r._sizes(view) == ((16, 16), (40, 40))
+
+
+def test_speed_counts_the_rays_rendered_not_asked_for():
+    r, _ = _renderer(settle_seconds=0.0, max_resolution=16, preview_seconds=100.0, min_chunk=16, max_chunk=10**6)
+    r.speed.rays_per_sec, r.speed.measured, r.speed.smoothing = 1000.0, True, 1.0
+    r.set_view("a", _req(aspect=1.0))
+    r.model.forward = lambda batch, jitter=True, state=None: (time.sleep(0.05), {  # 256 rays in 0.05 s
+        "rgb": torch.zeros(len(batch), 3), "accumulation": torch.ones(len(batch)), "depth": torch.ones(len(batch))})[1]
+    r.work(5.0)  # asks for ~5000 rays, the 16 x 16 image has 256
+    assert r.speed.rays_per_sec < 256 / 0.05 * 1.01
