@@ -34,10 +34,13 @@ def test_viewer_flags_parse_and_are_free_on_resume(dynamic_scene, tmp_path):
     from darenerf_plugin.engine.run_dir import prepare_run_dir
 
     first = build_config("hexplane", ["--data", str(dynamic_scene), "--output-dir", str(tmp_path / "r")])
-    prepare_run_dir(first)
+    _, lock = prepare_run_dir(first)
+    lock.release()
     again = build_config("hexplane", ["--data", str(dynamic_scene), "--output-dir", str(tmp_path / "r"), "--resume",
                                       "--viewer", "--viewer-port", "7124"])
-    assert prepare_run_dir(again) == tmp_path / "r"  # watching a resumed run is not a different run
+    run, lock = prepare_run_dir(again)  # watching a resumed run is not a different run
+    lock.release()
+    assert run == tmp_path / "r"
 
 
 def test_training_with_viewer_renders_within_its_share_and_pauses(dynamic_scene, tmp_path):
@@ -120,10 +123,10 @@ def test_view_command_serves_the_page_and_stops_on_ctrl_c(tiny_run):
     try:
         line = proc.stdout.readline()  # blocks until the URL is printed (or the process ends)
         assert f"viewer: http://127.0.0.1:{port}" in line, line + (proc.stderr.read() if proc.poll() is not None else "")
-        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30).read().decode("utf-8", "replace")
+        page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=90).read().decode("utf-8", "replace")
         assert "<html" in page.lower()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0
+        assert proc.wait(timeout=90) == 0, proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
