@@ -55,6 +55,13 @@ class MethodSceneMismatch(UserError):
     """The chosen method cannot serve this scene (e.g. a dynamic-only method on a static scene)."""
 
 
+class Terminated(BaseException):
+    """SIGTERM arrived (raised by the console scripts' handler; a BaseException, so that no ``except Exception``
+    swallows it). The CLI exits with 143 after one line."""
+
+    exit_code = 143
+
+
 class RunWarning(UserWarning):
     """Something the user should know that does not stop the command (printed as one ``warning:`` line)."""
 

@@ -14,6 +14,7 @@ from pathlib import Path
 import tyro
 
 from darenerf_plugin import registry
+from darenerf_plugin.data.dataparser import DataParserConfig
 from darenerf_plugin.data.scene import SceneInfo, default_scene_info
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.configs.checks import check_config
@@ -75,6 +76,23 @@ def default_preset(device: str) -> str:
     return "paper" if device != "cpu" and torch.cuda.is_available() else "quick"
 
 
+def dataparser_flags(parser_cfg: DataParserConfig, argv: list[str]) -> DataParserConfig:
+    """``parser_cfg`` with the ``--dataparser.*`` options of ``argv`` applied (the rest of argv is ignored)."""
+    prefix = "--dataparser."
+    sub: list[str] = []
+    taking = False
+    for tok in argv:
+        if tok.startswith("--"):
+            taking = tok.startswith(prefix)
+            if taking:
+                sub.append("--" + tok[len(prefix):])
+        elif taking:
+            sub.append(tok)
+    if not sub:
+        return parser_cfg
+    return tyro.cli(type(parser_cfg), default=parser_cfg, args=sub, prog=f"{TRAIN_PROG} ... --dataparser")
+
+
 def build_config(method: str, argv: list[str]) -> TrainConfig:
     """Parse a training command line (everything after the method name) into a :class:`TrainConfig`.
 
@@ -94,7 +112,9 @@ def build_config(method: str, argv: list[str]) -> TrainConfig:
     if data_arg is not None:
         data = Path(data_arg).expanduser().resolve()
         _, pspec = detect_dataparser(data, fmt)
-        parser_cfg = pspec.config(data=data)
+        # the scene is inspected with the user's --dataparser.* flags, not the defaults: a flag such as
+        # --dataparser.drop-cameras cam05 exists to get past a broken part of the dataset
+        parser_cfg = dataparser_flags(pspec.config(data=data), argv)
         scene: SceneInfo = parser_cfg.setup().scene_info()
         if scene.kind not in spec.scene_kinds:
             alt = spec.alternatives.get(scene.kind)

@@ -10,7 +10,6 @@ D-NeRF, HexPlane and K-Planes do) because they carry alpha.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from darenerf_plugin.configs.base import builds
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
-from darenerf_plugin.data.validate import check_rigid, image_header
+from darenerf_plugin.data.validate import check_rigid, image_header, read_json_object
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.utils.io import confined_path
@@ -43,22 +42,6 @@ class BlenderDataParserConfig(DataParserConfig):
     """Far bound along the ray."""
     val_fallback_to_test: bool = True
     """Use transforms_test.json for the val split when transforms_val.json is absent."""
-
-
-def _load_json(path: Path) -> dict:
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataError(path, None, "file is missing") from None
-    except UnicodeDecodeError:
-        raise DataError(path, None, "not a text file") from None
-    try:
-        meta = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataError(path, None, f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
-    if not isinstance(meta, dict):
-        raise DataError(path, None, "top level must be a JSON object")
-    return meta
 
 
 def _finite_number(value: object, path: Path, field: str) -> float:
@@ -87,7 +70,7 @@ class BlenderDataParser(DataParser):
     def get_outputs(self, split: Split) -> DataparserOutputs:
         root = self.config.data
         path = self._split_file(split)
-        meta = _load_json(path)
+        meta = read_json_object(path)
         if "camera_angle_x" not in meta:
             raise DataError(path, "camera_angle_x", "missing")
         fov = _finite_number(meta["camera_angle_x"], path, "camera_angle_x")
@@ -167,6 +150,10 @@ class BlenderDataParser(DataParser):
             family="dnerf" if times else "blender",
             split=split,
             metadata={"resolution": note} if note else {},
+            source=path,
+            field_names={"c2w": "frames[{i}].transform_matrix", "focal": "camera_angle_x",
+                         "principal_point": "camera_angle_x", "times": "frames[{i}].time", "near_far": "near/far",
+                         "scene_box": "scene_bound"},
         )
 
 

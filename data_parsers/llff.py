@@ -38,7 +38,7 @@ from darenerf_plugin.data.images import ImageFileSource
 from darenerf_plugin.data.validate import image_header
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
-from darenerf_plugin.utils.io import confined_path
+from darenerf_plugin.utils.io import confined_path, list_confined
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -107,7 +107,8 @@ PROTOCOL_WIDTH = 504
 def _list_images(folder: Path) -> list[Path]:
     if not folder.is_dir():
         raise DataError(folder, "images", "image folder is missing")
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    files = [p for p in list_confined(folder.parent, folder, "images",
+                                      lambda name: Path(name).suffix.lower() in IMAGE_SUFFIXES) if p.is_file()]
     if not files:
         raise DataError(folder, "images", f"holds no images ({', '.join(IMAGE_SUFFIXES)})")
     return files
@@ -302,6 +303,8 @@ class LLFFDataParser(DataParser):
             ndc_focal=float(s.intrinsics[0, 0]),
             ndc_box=torch.tensor([self.config.ndc_box_min, self.config.ndc_box_max], dtype=torch.float32),
             metadata=meta,
+            source=Path(meta.get("poses_bounds") or meta.get("colmap_model") or self.config.data),
+            field_names=P.POSE_FIELDS,
         )
 
 

@@ -46,7 +46,7 @@ from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, Datapa
 from darenerf_plugin.data.video_cache import CameraFrames, VideoFrameSource, VideoInfo, default_cache_root, probe_video
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
-from darenerf_plugin.utils.io import confined_path
+from darenerf_plugin.utils.io import confined_path, list_confined
 
 VIDEO_PATTERN = re.compile(r"^cam\d+\.mp4$")
 """The dataset's file naming: cam00.mp4, cam01.mp4, ..."""
@@ -131,7 +131,8 @@ class PlenopticDataParser(DataParser):
         c, root = self.config, self.config.data
         if not root.is_dir():
             raise DataError(root, None, "dataset folder is missing")
-        files = sorted(p for p in root.iterdir() if p.is_file() and VIDEO_PATTERN.match(p.name))
+        files = [p for p in list_confined(root, root, "videos", lambda name: bool(VIDEO_PATTERN.match(name)))
+                 if p.is_file()]
         if not files:
             raise DataError(root, "videos", "holds no camNN.mp4 videos")
         names = [p.stem for p in files]
@@ -233,6 +234,8 @@ class PlenopticDataParser(DataParser):
             ndc_focal=float(rig.intrinsics[0, 0]),
             ndc_box=torch.tensor([self.config.ndc_box_min, self.config.ndc_box_max], dtype=torch.float32),
             metadata=meta,
+            source=Path(rig.metadata["poses_bounds"]),
+            field_names=P.POSE_FIELDS,
         )
 
 

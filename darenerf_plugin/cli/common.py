@@ -9,7 +9,7 @@ from pathlib import Path
 from collections.abc import Iterator
 
 from darenerf_plugin import registry
-from darenerf_plugin.errors import ConfigError, RunWarning, UserError
+from darenerf_plugin.errors import ConfigError, RunWarning, Terminated, UserError
 
 _orig_format = warnings.formatwarning
 
@@ -47,6 +47,9 @@ def cli_errors(prog: str) -> Iterator[None]:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
+    except Terminated:
+        print(f"{prog}: terminated", file=sys.stderr)
+        raise SystemExit(143) from None
     except OSError as exc:  # the environment, not the code: disk full, read-only folder, vanished file
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"{prog}: error: {where}{exc.strerror or exc}", file=sys.stderr)

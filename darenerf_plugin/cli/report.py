@@ -9,7 +9,6 @@ every variant (e.g. ``-- --datamanager.batch-size 1024``).
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 import sys
 from pathlib import Path
@@ -135,8 +134,10 @@ def main(argv: list[str] | None = None) -> dict | None:
                       "`-- --datamanager.batch-size 1024`.")
     from darenerf_plugin.launch import scene_info
     from darenerf_plugin.report.modes import MODES, ModeContext, build_variants, parse_values
+    from darenerf_plugin.data.validate import read_json_object
+    from darenerf_plugin.errors import DataError
     from darenerf_plugin.report.render import render_report
-    from darenerf_plugin.report.runner import run_report
+    from darenerf_plugin.report.runner import REPORT_FORMAT, run_report
     from darenerf_plugin.report.seeds import with_seeds
 
     if args.output is None:
@@ -145,8 +146,16 @@ def main(argv: list[str] | None = None) -> dict | None:
         path = Path(args.output) / "report.json"
         if not path.is_file():
             raise ConfigError(f"{path}: no report to render")
-        report = json.loads(path.read_text())
-        for p in render_report(report, Path(args.output)):
+        report = read_json_object(path)
+        if report.get("format") != REPORT_FORMAT:
+            raise DataError(path, "format", f"not a darenerf report (format {report.get('format')!r}, expected "
+                                            f"{REPORT_FORMAT!r})")
+        try:
+            written = render_report(report, Path(args.output))
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError, ZeroDivisionError) as exc:
+            what = f"missing key {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}"
+            raise DataError(path, None, f"malformed report ({what}); nothing was rendered") from None
+        for p in written:
             print(f"[report] wrote {p}")
         return report
     if args.data is None:

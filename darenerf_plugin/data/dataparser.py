@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import math
 from pathlib import Path
 from typing import Literal
 
@@ -15,6 +16,7 @@ from darenerf_plugin.configs.base import InstantiateConfig
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.images import ImageSource
 from darenerf_plugin.data.scene import SceneInfo
+from darenerf_plugin.errors import DataError
 
 Split = Literal["train", "val", "test"]
 
@@ -37,6 +39,13 @@ class DataparserOutputs:
         ndc_focal: for forward-facing captures, the (shared) focal length in pixels used by the NDC warp.
         ndc_box: for forward-facing captures, the scene box in NDC units (used when NDC rays are on).
         metadata: parser-specific extras (e.g. the pose transform applied, video cache paths).
+        source: the file this split was read from (named in the errors of :meth:`check`; default: the images').
+        field_names: how the format names the checked quantities in its files, for error messages: keys "c2w",
+            "focal", "principal_point", "times", "near_far", "scene_box"; values may hold ``{i}`` (the camera).
+
+    Every split is checked when it is built (:meth:`check`): geometry that can only produce NaN or infinite rays
+    (a non-finite pose or focal length, float32 overflow, an infinite scene box, near >= far) is refused there, for
+    every format, with a :class:`~darenerf_plugin.errors.DataError` naming the file and the field.
     """
 
     images: ImageSource
@@ -52,6 +61,8 @@ class DataparserOutputs:
     ndc_focal: float | None = None
     ndc_box: Tensor | None = None
     metadata: dict = dataclasses.field(default_factory=dict)
+    source: Path | None = None
+    field_names: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if len(self.images) != len(self.cameras) or len(self.image_names) != len(self.cameras):
@@ -60,6 +71,52 @@ class DataparserOutputs:
             )
         if tuple(self.scene_box.shape) != (2, 3):
             raise ValueError(f"scene_box must be (2, 3), got {tuple(self.scene_box.shape)}")
+        self.check()
+
+    def _where(self, key: str, i: int | None = None) -> tuple[Path, str]:
+        default = {"c2w": "camera {i} pose", "focal": "camera {i} focal length",
+                   "principal_point": "camera {i} principal point", "times": "camera {i} time",
+                   "near_far": "near/far", "scene_box": "scene box"}[key]
+        name = self.field_names.get(key, default)
+        src = self.source or (Path(self.image_names[i]) if i is not None else Path(self.split))
+        return src, name.format(i=i) if i is not None else name.replace("{i}", "*")
+
+    def check(self) -> None:
+        """Refuse geometry that can only produce NaN or infinite rays (see the class docstring)."""
+        if len(self.cameras) == 0:
+            raise DataError(*self._where("c2w"), f"the {self.split} split has no images")
+        cams = self.cameras
+
+        def first_bad(ok: Tensor) -> int | None:
+            bad = (~ok).nonzero()
+            return int(bad[0, 0]) if len(bad) else None
+
+        # float32 is what the rays are computed in: a pose or focal length that is finite in the file may not be
+        checks = [("c2w", torch.isfinite(cams.c2w).flatten(1).all(1), "is not finite in float32 (values beyond "
+                   "3.4e38 overflow)"),
+                  ("focal", torch.isfinite(cams.fx) & torch.isfinite(cams.fy) & (cams.fx > 0) & (cams.fy > 0),
+                   "gives a focal length that is not a positive finite number (a field of view of 0 or pi?)"),
+                  ("principal_point", torch.isfinite(cams.cx) & torch.isfinite(cams.cy), "is not finite"),
+                  ("c2w", (cams.width >= 1) & (cams.height >= 1), "has an empty image size")]
+        if cams.times is not None:
+            checks.append(("times", torch.isfinite(cams.times) & (cams.times >= 0) & (cams.times <= 1),
+                           "must be a finite time in [0, 1]"))
+        for key, ok, problem in checks:
+            i = first_bad(ok)
+            if i is not None:
+                path, name = self._where(key, i)
+                raise DataError(path, name, f"{problem} (image {self.image_names[i]})")
+        box = self.scene_box
+        if not bool(torch.isfinite(box).all()) or not bool((box[0] < box[1]).all()):
+            raise DataError(*self._where("scene_box"), f"gives a scene box {box.tolist()} that is not finite with "
+                                                        f"min < max (a near bound too close to 0?)")
+        if not (math.isfinite(self.near) and math.isfinite(self.far) and 0 <= self.near < self.far):
+            raise DataError(*self._where("near_far"), f"need finite 0 <= near < far, got {self.near}, {self.far}")
+        if self.ndc_focal is not None and not (math.isfinite(self.ndc_focal) and self.ndc_focal > 0):
+            raise DataError(*self._where("focal", 0), f"NDC focal length {self.ndc_focal} is not positive and finite")
+        if self.ndc_box is not None and not (bool(torch.isfinite(self.ndc_box).all())
+                                             and bool((self.ndc_box[0] < self.ndc_box[1]).all())):
+            raise DataError(*self._where("scene_box"), f"NDC box {self.ndc_box.tolist()} needs finite min < max")
 
     @property
     def dynamic(self) -> bool:
@@ -78,6 +135,19 @@ class DataParserConfig(InstantiateConfig):
 
     data: tyro.conf.Suppress[Path] = Path(".")
     """Dataset folder (always set from the run's --data)."""
+
+
+def check_splits(train: DataparserOutputs, other: DataparserOutputs) -> None:
+    """Refuse an evaluation split that does not fit the training split (checked before the first step)."""
+    if train.dynamic != other.dynamic:
+        has, lacks = (train, other) if train.dynamic else (other, train)
+        path, name = lacks._where("times", 0)
+        raise DataError(path, name, f"the {lacks.split} split has no times but the {has.split} split has: a "
+                                    f"dynamic scene needs a time on every image of every split")
+    if train.images.channels != other.images.channels:
+        raise DataError(other.source or Path(other.split), "images",
+                        f"the {other.split} images have {other.images.channels} channels but the {train.split} "
+                        f"images have {train.images.channels}")
 
 
 class DataParser(abc.ABC):

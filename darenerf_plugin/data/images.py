@@ -7,10 +7,12 @@ dataset is 4x its uint8 size, the cause of most out-of-memory reports against up
 from __future__ import annotations
 
 import abc
+import os
 from pathlib import Path
 
 import numpy as np
 
+from darenerf_plugin.data.image_files import read_image
 from darenerf_plugin.errors import DataError
 
 
@@ -45,28 +47,10 @@ class ImageSource(abc.ABC):
     def load_all(self) -> None:
         """Decode everything now (so that corrupt files fail before a run folder is written)."""
 
-
-def _read_image(path: Path, field: str) -> np.ndarray:
-    import imageio.v3 as iio
-
-    try:
-        img = iio.imread(path)
-    except FileNotFoundError:
-        raise DataError(path, field, "image file is missing") from None
-    except Exception as exc:  # imageio raises many types for corrupt files
-        raise DataError(path, field, f"cannot decode image ({type(exc).__name__}: {exc})") from None
-    if img.dtype != np.uint8:
-        if img.dtype == np.uint16:
-            img = (img.astype(np.float32) / 257.0 + 0.5).astype(np.uint8)
-        else:
-            raise DataError(path, field, f"unsupported pixel type {img.dtype} (expected 8- or 16-bit)")
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    elif img.ndim == 3 and img.shape[2] == 2:  # grey + alpha
-        img = np.concatenate([np.repeat(img[..., :1], 3, axis=2), img[..., 1:]], axis=2)
-    if img.ndim != 3 or img.shape[2] not in (3, 4):
-        raise DataError(path, field, f"expected an RGB or RGBA image, got shape {img.shape}")
-    return img
+    def verify(self) -> None:
+        """Check that every image decodes, keeping nothing that is not needed later (evaluation splits are checked
+        this way before the first training step). Default: :meth:`load_all`."""
+        self.load_all()
 
 
 def downscale_area(img: np.ndarray, factor: int) -> np.ndarray:
@@ -88,6 +72,19 @@ def downscale_area(img: np.ndarray, factor: int) -> np.ndarray:
     else:
         out = x.mean(axis=(1, 3))
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def check_memory(nbytes: int, path: Path, field: str) -> None:
+    """Refuse to allocate ``nbytes`` of decoded images when the machine does not have them (image headers can
+    claim any size; a failed allocation of many GB kills the process or the machine instead of saying why)."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    if nbytes > 0.8 * total:
+        raise DataError(path, field, f"the images need {nbytes / 2**30:.1f} GiB decoded (uint8) but the machine has "
+                                     f"{total / 2**30:.1f} GiB of memory; use a downscale factor "
+                                     "(--dataparser.downscale) or fewer images")
 
 
 class ImageFileSource(ImageSource):
@@ -122,7 +119,7 @@ class ImageFileSource(ImageSource):
         return self._channels
 
     def _decode(self, i: int) -> np.ndarray:
-        img = downscale_area(_read_image(self.paths[i], self.fields[i]), self.downscale)
+        img = downscale_area(read_image(self.paths[i], self.fields[i]), self.downscale)
         if img.shape[:2] != self._hw:
             raise DataError(self.paths[i], self.fields[i],
                             f"image is {img.shape[1]}x{img.shape[0]} but the others are {self._hw[1]}x{self._hw[0]}")
@@ -133,6 +130,7 @@ class ImageFileSource(ImageSource):
 
     def load_all(self) -> None:
         if self._cache is None:
+            check_memory(len(self) * self._hw[0] * self._hw[1] * self._channels, self.paths[0], self.fields[0])
             cache = np.empty((len(self), *self._hw, self._channels), np.uint8)
             for i in range(len(self)):
                 cache[i] = self._decode(i)
@@ -142,6 +140,11 @@ class ImageFileSource(ImageSource):
         if self._cache is not None:
             return self._cache[i]
         return self._decode(i)
+
+    def verify(self) -> None:
+        if self._cache is None:
+            for i in range(len(self)):
+                self._decode(i)
 
     def gather(self, img: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         self.load_all()
@@ -175,6 +178,9 @@ class SubsetSource(ImageSource):
 
     def load_all(self) -> None:
         self.source.load_all()
+
+    def verify(self) -> None:
+        self.source.verify()
 
 
 class ArraySource(ImageSource):

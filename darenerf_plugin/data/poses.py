@@ -21,6 +21,12 @@ from darenerf_plugin.data.validate import check_rigid
 from darenerf_plugin.errors import DataError
 
 
+POSE_FIELDS = {"c2w": "pose", "focal": "focal length", "principal_point": "principal point",
+               "near_far": "near/far bounds", "scene_box": "near/far bounds (scene box after bd_factor scaling)"}
+"""How LLFF-style captures (poses_bounds.npy or a COLMAP model) name the quantities that
+:meth:`~darenerf_plugin.data.dataparser.DataparserOutputs.check` refuses (the error also names the image)."""
+
+
 def normalize(v: np.ndarray) -> np.ndarray:
     """Unit vector(s) along the last axis."""
     return v / np.linalg.norm(v, axis=-1, keepdims=True)

@@ -28,20 +28,32 @@ def check_rigid(m: np.ndarray, path: Path, field: str, tol: float = 1e-3) -> Non
 
 
 def image_header(path: Path, field: str) -> tuple[int, int, int]:
-    """(width, height, channels) of an image file, read from its header only."""
-    from PIL import Image, UnidentifiedImageError
+    """(width, height, channels) an image file decodes to, read from its header only (see
+    :mod:`darenerf_plugin.data.image_files` for the modes accepted and refused)."""
+    from darenerf_plugin.data.image_files import image_layout
+
+    layout = image_layout(path, field)
+    return layout.width, layout.height, layout.channels
+
+
+def read_json_object(path: Path) -> dict:
+    """A dataset's JSON file whose top level is an object (bad encoding, syntax or nesting: a DataError)."""
+    import json
 
     try:
-        with Image.open(path) as im:
-            w, h = im.size
-            mode = im.mode
+        text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise DataError(path, field, "image file is missing") from None
-    except (UnidentifiedImageError, OSError) as exc:
-        raise DataError(path, field, f"not a readable image ({exc})") from None
-    channels = {"RGBA": 4, "LA": 4, "RGB": 3, "L": 3, "P": 3, "I;16": 3, "I": 3}.get(mode)
-    if mode == "P":
-        channels = 3  # palette images may carry transparency; decoded as RGB(A) by imageio
-    if channels is None:
-        raise DataError(path, field, f"unsupported image mode {mode}")
-    return w, h, channels
+        raise DataError(path, None, "file is missing") from None
+    except UnicodeDecodeError:
+        raise DataError(path, None, "not a text file (expected UTF-8 JSON)") from None
+    except OSError as exc:
+        raise DataError(path, None, f"cannot read ({exc.strerror or exc})") from None
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(path, None, f"not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise DataError(path, None, "not valid JSON here: nested too deeply") from None
+    if not isinstance(meta, dict):
+        raise DataError(path, None, "top level must be a JSON object")
+    return meta

@@ -17,6 +17,7 @@ so a killed build leaves at most an orphaned temporary file, which is never read
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -28,8 +29,9 @@ from typing import IO
 
 import numpy as np
 
+from darenerf_plugin.data.image_files import MAX_PIXELS
 from darenerf_plugin.data.images import ImageSource, downscale_area
-from darenerf_plugin.errors import DataError
+from darenerf_plugin.errors import DataError, FileError
 from darenerf_plugin.utils.io import atomic_write, atomic_write_text
 
 CACHE_VERSION = 1
@@ -92,6 +94,9 @@ def probe_video(path: Path) -> VideoInfo:
         raise DataError(path, "video", f"not a readable video ({type(exc).__name__}: {exc})") from None
     if n <= 0 or h <= 0 or w <= 0:
         raise DataError(path, "video", f"holds no video frames (header: {n} frames of {w}x{h})")
+    if w * h > MAX_PIXELS:  # decoding one such frame would allocate gigabytes
+        raise DataError(path, "video", f"header claims {w}x{h} pixels per frame (over {MAX_PIXELS}); refused before "
+                                       "decoding")
     return VideoInfo(path=path, frames=n, width=w, height=h)
 
 
@@ -186,6 +191,23 @@ def open_npy(path: Path, shape: tuple[int, ...], dtype: np.dtype) -> np.memmap |
     return arr
 
 
+@contextlib.contextmanager
+def cache_errors(path: Path) -> Iterator[None]:
+    """A cache folder that cannot be read or written: one DataError naming the file and the cache_root field
+    (the failed file itself is never left half-written: atomic_write removes it)."""
+    try:
+        yield
+    except DataError:
+        raise
+    except FileError as exc:
+        raise DataError(exc.path, "cache_root", f"{exc.problem}; set --dataparser.cache-root to a writable "
+                                                "folder") from None
+    except OSError as exc:
+        raise DataError(exc.filename or path, "cache_root", f"cannot use the cache folder "
+                                                             f"({exc.strerror or exc}); set --dataparser.cache-root "
+                                                             "to a writable folder") from None
+
+
 def content_key(fields: dict) -> str:
     """A short stable hash of a JSON-serialisable description of a cached file's content."""
     text = json.dumps(fields, sort_keys=True, separators=(",", ":"))
@@ -239,8 +261,9 @@ class CameraFrames:
     def ensure(self) -> Path:
         """Build the cache file unless a complete one exists; returns its path."""
         if self._array is None and not self.is_cached():
-            write_npy_stream(self.path, self.shape, np.uint8, self._frames())
-            atomic_write_text(self.path.with_suffix(".json"), json.dumps(self.key_fields, indent=1) + "\n")
+            with cache_errors(self.path):
+                write_npy_stream(self.path, self.shape, np.uint8, self._frames())
+                atomic_write_text(self.path.with_suffix(".json"), json.dumps(self.key_fields, indent=1) + "\n")
         return self.path
 
     def array(self) -> np.memmap:
@@ -317,9 +340,11 @@ def derived_cache(frames: CameraFrames, kind: str, params: dict, shape: tuple[in
     path = frames.path.parent.parent / "derived" / f"{frames.info.name}-{kind}-{key}.npy"
     arr = open_npy(path, shape, dtype)
     if arr is None:
-        write_npy_stream(path, shape, dtype, compute())
-        atomic_write_text(path.with_suffix(".json"),
-                          json.dumps({"frames": frames.key_fields, "kind": kind, "params": params}, indent=1) + "\n")
+        with cache_errors(path):
+            write_npy_stream(path, shape, dtype, compute())
+            atomic_write_text(path.with_suffix(".json"),
+                              json.dumps({"frames": frames.key_fields, "kind": kind, "params": params}, indent=1)
+                              + "\n")
         arr = open_npy(path, shape, dtype)
         if arr is None:
             raise DataError(path, kind, "cache file vanished or is damaged after being built")

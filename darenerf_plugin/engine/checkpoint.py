@@ -154,7 +154,7 @@ def newest_readable(run: Path, map_location: str | torch.device = "cpu",
                 aside = path.with_name(path.name + ".corrupt")
                 os.replace(path, aside)
                 note = f"; moved aside to {aside.name}"
-            warnings.warn(f"{path}: {exc.problem}{note}; falling back to the previous checkpoint", RunWarning)
+            warnings.warn(f"{exc}{note}; falling back to the previous checkpoint", RunWarning)
             continue
         return path, data
     if first_error is not None:

@@ -11,6 +11,7 @@ from pathlib import Path
 from collections.abc import Iterator
 from typing import Any
 
+from darenerf_plugin.errors import FileError
 from darenerf_plugin.utils.io import atomic_write_text
 
 
@@ -35,6 +36,14 @@ class _Bar:
         self.progress.update(self.task, completed=step,
                              info=f"loss {scalars['loss']:.4f}  psnr {scalars['train_psnr']:.2f}  "
                                   f"{scalars['rays_per_sec']:.0f} rays/s")
+
+
+def _append(fh: Any, text: str) -> None:
+    """Append a line; a full disk names the file (one line at the CLI) instead of a bare OSError."""
+    try:
+        fh.write(text)
+    except OSError as exc:
+        raise FileError(fh.name, None, f"cannot write ({exc.strerror or exc})") from None
 
 
 class RunLogger:
@@ -66,13 +75,13 @@ class RunLogger:
             self._print(f"  {r['component']:<16} {r['choice']}" + (f"  ({r['why']})" if r["why"] else ""))
 
     def event(self, step: int, text: str) -> None:
-        self.events.write(f"{step}\t{text}\n")
+        _append(self.events, f"{step}\t{text}\n")
         if self._tty or text.startswith(("resumed", "non-finite", "--resume")):
             self._print(f"  step {step}: {text}")
 
     def scalars(self, step: int, seconds: float, values: dict[str, Any]) -> None:
         line = {"step": step, "wall_seconds": round(seconds, 4), **{k: _clean(v) for k, v in values.items()}}
-        self.metrics.write(json.dumps(line) + "\n")
+        _append(self.metrics, json.dumps(line) + "\n")
         if self._tb is not None:
             for k, v in values.items():
                 if isinstance(v, (int, float)) and v is not None and math.isfinite(v):

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from darenerf_plugin.data.datamanager import DataManager
-from darenerf_plugin.data.dataparser import DataParser
+from darenerf_plugin.data.dataparser import DataParser, check_splits
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError
 from darenerf_plugin.kernels import native
@@ -49,8 +49,12 @@ class Pipeline:
         self.parser: DataParser = config.dataparser.setup()
         self.train = self.parser.get_outputs("train")
         self.test = self.parser.get_outputs("test")
+        check_splits(self.train, self.test)
         if training:
-            self.train.images.load_all()  # decode now: a corrupt image fails before anything is written
+            # decode now: a corrupt image of any split fails before anything is written (a broken test image
+            # would otherwise surface only in the final evaluation, after the run has trained)
+            self.train.images.load_all()
+            self.test.images.verify()
         self.datamanager: DataManager = config.datamanager.setup(
             train=self.train, test=self.test, max_steps=config.max_steps, device=device,
             cache_dir=None if cache_dir is None else str(cache_dir), training=training)

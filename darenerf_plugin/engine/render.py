@@ -10,6 +10,7 @@ import torch
 
 from darenerf_plugin.engine.evaluate import evaluate_images
 from darenerf_plugin.engine.loading import LoadedRun
+from darenerf_plugin.utils.io import atomic_write
 
 
 def to_uint8(img: torch.Tensor) -> np.ndarray:
@@ -24,20 +25,23 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int) -> None:
     ph, pw = h % 2, w % 2
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.mp4")
-    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=8, macro_block_size=1,
-                            ffmpeg_log_level="error") as writer:
-        for f in frames:
-            if ph or pw:
-                f = np.pad(f, ((0, ph), (0, pw), (0, 0)), mode="edge")
-            writer.append_data(f)
-    tmp.replace(path)
+    try:
+        with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=8, macro_block_size=1,
+                                ffmpeg_log_level="error") as writer:
+            for f in frames:
+                if ph or pw:
+                    f = np.pad(f, ((0, ph), (0, pw), (0, 0)), mode="edge")
+                writer.append_data(f)
+        tmp.replace(path)
+    except BaseException:  # interrupted or failed: no half-written video is left behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def write_png(path: Path, img: np.ndarray) -> None:
     import imageio.v3 as iio
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(path, img)
+    atomic_write(path, lambda fh: iio.imwrite(fh, img, extension=".png"))  # never a torn PNG on interruption
 
 
 def render_test_views(loaded: LoadedRun, out: Path, chunk: int, fps: int) -> list[Path]:

@@ -318,8 +318,10 @@ def render_report(report: dict[str, Any], out_dir: Path) -> list[Path]:
     """Write report.md and the PNG plots for ``report`` into ``out_dir``; returns the paths."""
     out_dir = Path(out_dir)
     paths = [out_dir / MD_FILE]
-    atomic_write_text(paths[0], render_markdown(report))
-    for name, fig in figures(report).items():
+    # everything is rendered before anything is written: a report that fails to render replaces no file
+    markdown, figs = render_markdown(report), figures(report)
+    atomic_write_text(paths[0], markdown)
+    for name, fig in figs.items():
         path = out_dir / name
         atomic_write(path, lambda fh, f=fig: f.savefig(fh, format="png", metadata={"Software": None}))
         paths.append(path)

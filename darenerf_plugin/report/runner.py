@@ -122,6 +122,9 @@ class ReportSettings:
         object.__setattr__(self, "steps", tuple(sorted(set(int(s) for s in self.steps))))
 
 
+REPORT_FORMAT = "darenerf-report/1"
+"""The ``format`` of report.json (darenerf-report --render-only refuses any other)."""
+
 def slug(name: str) -> str:
     """A folder name for a variant: ``darenerf-s lambda_m=1e-10`` -> ``darenerf-s_lambda_m_1e-10``."""
     s = re.sub(r"[^A-Za-z0-9.+-]+", "_", name).strip("_")
@@ -527,7 +530,7 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
                             f"to discard them, or choose another --output")
         plans.append((v, cfg, fp, run_dir, run_rel, entry, wanted))
     header = {
-        "format": "darenerf-report/1", "mode": mode, "title": title, "summary_columns": list(summary_columns),
+        "format": REPORT_FORMAT, "mode": mode, "title": title, "summary_columns": list(summary_columns),
         "baseline": baseline,
         "scene": {"data": str(data), "name": data.name, "family": scene.family, "kind": scene.kind,
                   "image_hw": list(scene.image_hw), "num_train_images": scene.num_train_images},

@@ -71,8 +71,14 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
+NAME_MAX = 255
+PATH_MAX = 4096
+
+
 def confined_path(root: Path, relative: str, source: Path, field: str) -> Path:
     """Resolve ``relative`` inside the dataset folder ``root``, refusing paths that leave it.
+
+    The one confinement rule of every format (file names in a JSON or a COLMAP model, files listed in a folder):
 
     Args:
         root: the dataset folder.
@@ -81,13 +87,46 @@ def confined_path(root: Path, relative: str, source: Path, field: str) -> Path:
         field: the field that held it (for the error message).
 
     Raises:
-        DataError: for absolute paths or ``..`` components that resolve outside ``root`` (symlinks included).
+        DataError: for absolute paths, paths with NUL or control characters, names too long for the file
+            system, symlink loops, and ``..`` components or symlinks that resolve outside ``root``.
     """
     root_resolved = Path(root).resolve()
+    if any(ord(c) < 32 for c in relative):
+        raise DataError(source, field, f"path {relative!r} holds NUL or control characters")
     candidate = Path(relative)
+    if len(relative.encode("utf-8", "surrogateescape")) > PATH_MAX or any(
+            len(part.encode("utf-8", "surrogateescape")) > NAME_MAX for part in candidate.parts):
+        raise DataError(source, field, f"path of {len(relative)} characters has a name longer than the file "
+                                       f"system allows ({NAME_MAX} bytes per name, {PATH_MAX} in all)")
     if candidate.is_absolute():
         raise DataError(source, field, f"absolute path {relative!r} is not allowed; paths must stay in {root}")
-    resolved = (root_resolved / candidate).resolve()
+    try:
+        resolved = (root_resolved / candidate).resolve()
+    except (RuntimeError, OSError, ValueError) as exc:  # RuntimeError: a symlink loop (Python < 3.13)
+        why = "a symlink loop" if isinstance(exc, RuntimeError) or getattr(exc, "errno", None) == 40 else exc
+        raise DataError(source, field, f"path {relative!r} cannot be resolved ({why})") from None
     if resolved != root_resolved and root_resolved not in resolved.parents:
         raise DataError(source, field, f"path {relative!r} leaves the dataset folder {root}")
     return resolved
+
+
+def list_confined(root: Path, folder: Path, field: str, keep: Callable[[str], bool]) -> list[Path]:
+    """The entries of ``folder`` (inside the dataset ``root``) whose name passes ``keep``, sorted, each checked by
+    :func:`confined_path`: a link in an image or video folder may not lead out of the dataset, as a file name in a
+    JSON may not.
+
+    Raises:
+        DataError: the folder cannot be read, or an entry leaves the dataset.
+    """
+    try:
+        entries = sorted(p for p in Path(folder).iterdir() if keep(p.name))
+    except OSError as exc:
+        raise DataError(folder, field, f"cannot list the folder ({exc.strerror or exc})") from None
+    root = Path(root)
+    for p in entries:
+        try:
+            rel = str(p.relative_to(root))
+        except ValueError:
+            rel = str(p)
+        confined_path(root, rel, folder, f"{field} {p.name}")
+    return entries

@@ -504,7 +504,7 @@ def test_scene_info_reads_no_pixels(scene, monkeypatch):
     """scene_info (the CLI's preset decision) reads headers only."""
     import darenerf_plugin.data.images as images
 
-    monkeypatch.setattr(images, "_read_image", lambda *a, **k: (_ for _ in ()).throw(AssertionError("decoded")))
+    monkeypatch.setattr(images, "read_image", lambda *a, **k: (_ for _ in ()).throw(AssertionError("decoded")))
     info = LLFFDataParserConfig(data=scene["root"]).setup().scene_info()
     assert info.family == "llff" and info.forward_facing and info.image_hw == (H, W) and info.num_train_images == 8
 
