@@ -134,3 +134,56 @@ def shared_data() -> Path:
 def bundled_scene() -> Path:
     assert BUNDLED_SCENE.is_dir(), "the bundled demo scene must ship with the repository"
     return BUNDLED_SCENE
+
+
+def blender_to_nerfstudio(src: Path, dst: Path, aabb_scale: float | None = 1.0) -> Path:
+    """Rewrite a Blender / D-NeRF scene in nerfstudio's form: one transforms.json with explicit intrinsics and split
+    lists (train / val / test as in the Blender files), images copied beside it. ``aabb_scale`` = 1 is
+    instant-ngp's box for NeRF-synthetic scenes ([-1.5, 1.5]^3 in the scene's world)."""
+    import shutil
+
+    from PIL import Image
+
+    dst.mkdir(parents=True, exist_ok=True)
+    frames, lists, intr = [], {}, None
+    for split in ("train", "val", "test"):
+        meta_file = src / f"transforms_{split}.json"
+        if not meta_file.is_file():
+            continue
+        meta = json.loads(meta_file.read_text())
+        names = []
+        for fr in meta["frames"]:
+            rel = fr["file_path"] if Path(fr["file_path"]).suffix else fr["file_path"] + ".png"
+            rel = str(Path(rel))  # drop "./"
+            # the same image may serve two splits (test doubling as val): one frame, listed in both
+            out = Path(split) / Path(rel).name
+            (dst / split).mkdir(exist_ok=True)
+            shutil.copyfile(src / rel, dst / out)
+            if intr is None:
+                with Image.open(src / rel) as im:
+                    w, h = im.size
+                f = 0.5 * w / math.tan(0.5 * meta["camera_angle_x"])
+                intr = {"fl_x": f, "fl_y": f, "cx": w / 2, "cy": h / 2, "w": w, "h": h}
+            frame = {"file_path": str(out), "transform_matrix": fr["transform_matrix"]}
+            if "time" in fr:
+                frame["time"] = fr["time"]
+            frames.append(frame)
+            names.append(str(out))
+        lists[f"{split}_filenames"] = names
+    out_meta = {"camera_model": "OPENCV", **intr, "frames": frames, **lists}
+    if aabb_scale is not None:
+        out_meta["aabb_scale"] = aabb_scale
+    (dst / "transforms.json").write_text(json.dumps(out_meta, indent=1))
+    return dst
+
+
+@pytest.fixture
+def nerfstudio_form():
+    """:func:`blender_to_nerfstudio` (test modules are imported by path, so helpers travel as fixtures)."""
+    return blender_to_nerfstudio
+
+
+@pytest.fixture
+def look_at():
+    """:func:`look_at_c2w`."""
+    return look_at_c2w

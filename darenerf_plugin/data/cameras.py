@@ -3,7 +3,7 @@
 import dataclasses
 
 import torch
-from jaxtyping import Float, Int
+from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 
@@ -19,7 +19,9 @@ class Cameras:
         fx, fy, cx, cy: (N,) intrinsics in pixels of the image resolution in use.
         width, height: (N,) image size in pixels.
         times: (N,) times in [0, 1] for dynamic scenes, else None.
-        distortion: (N, 4) OpenCV (k1, k2, p1, p2) for distorted captures, else None (pinhole).
+        distortion: (N, 4) OpenCV (k1, k2, p1, p2) for distorted captures, else None (pinhole); for fisheye
+            cameras the OpenCV fisheye coefficients (k1, k2, k3, k4).
+        fisheye: (N,) bool, True for OpenCV fisheye (equidistant) cameras, else None (all perspective).
     """
 
     c2w: Float[Tensor, "n 3 4"]
@@ -31,6 +33,7 @@ class Cameras:
     height: Int[Tensor, " n"]
     times: Float[Tensor, " n"] | None = None
     distortion: Float[Tensor, "n 4"] | None = None
+    fisheye: Bool[Tensor, " n"] | None = None
 
     def __post_init__(self) -> None:
         n = self.c2w.shape[0]
@@ -43,6 +46,8 @@ class Cameras:
             raise ValueError(f"times must be ({n},), got {tuple(self.times.shape)}")
         if self.distortion is not None and self.distortion.shape != (n, 4):
             raise ValueError(f"distortion must be ({n}, 4), got {tuple(self.distortion.shape)}")
+        if self.fisheye is not None and (self.fisheye.shape != (n,) or self.distortion is None):
+            raise ValueError(f"fisheye must be ({n},) and comes with distortion coefficients")
 
     def __len__(self) -> int:
         return self.c2w.shape[0]
@@ -54,6 +59,7 @@ class Cameras:
         return Cameras(
             c2w=self.c2w[idx], fx=self.fx[idx], fy=self.fy[idx], cx=self.cx[idx], cy=self.cy[idx],
             width=self.width[idx], height=self.height[idx], times=sel(self.times), distortion=sel(self.distortion),
+            fisheye=sel(self.fisheye),
         )
 
     def to(self, device: torch.device | str) -> "Cameras":

@@ -133,7 +133,9 @@ def make_rays(data: DataparserOutputs, plan: RayPlan, img: Tensor, rows: Tensor,
     """Origins, directions and times of the rays through pixels (img, rows, cols) of ``data``."""
     cams = data.cameras
     dist = cams.distortion[img] if cams.distortion is not None else None
-    o, d = pixel_rays(cams.c2w[img], cams.fx[img], cams.fy[img], cams.cx[img], cams.cy[img], cols, rows, dist)
+    fisheye = cams.fisheye[img] if cams.fisheye is not None else None
+    o, d = pixel_rays(cams.c2w[img], cams.fx[img], cams.fy[img], cams.cx[img], cams.cy[img], cols, rows, dist,
+                      fisheye)
     if plan.ndc:
         assert data.ndc_focal is not None
         h, w = data.images.hw
@@ -173,7 +175,7 @@ class DataManager:
         self.notes.extend(self.plan.notes)
         self.sampler = None
         if training:  # evaluation and rendering draw no training batches
-            candidates = self._box_candidates()
+            candidates = self._candidates()
             self.sampler = config.sampler.setup(data=train, context=SamplerContext(max_steps, candidates, cache_dir))
             self.notes.append(("pixel sampler", self.sampler.describe(), ""))
         self.generator = torch.Generator().manual_seed(0)
@@ -208,6 +210,22 @@ class DataManager:
 
     def seed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
+
+    def _candidates(self) -> Tensor | None:
+        """Flat indices of the training pixels batches may draw (None = all): inside the box and the masks."""
+        box = self._box_candidates()
+        masks = self.train.masks
+        if masks is None:
+            return box
+        n, (h, w) = len(self.train.images), self.train.images.hw
+        keep = np.concatenate([np.flatnonzero(masks.image(i)[..., 0].reshape(-1) >= 128) + i * h * w
+                               for i in range(n)])
+        if box is not None:
+            keep = np.intersect1d(keep, box.numpy(), assume_unique=True)
+        if len(keep) == 0:
+            raise ConfigError("the masks leave no training pixel (mask_path images are all dark)")
+        self.notes.append(("pixel masks", "masked pixels never drawn", f"{len(keep)} of {n * h * w} pixels kept"))
+        return torch.from_numpy(keep.astype(np.int64))
 
     def _box_candidates(self) -> Tensor | None:
         n, (h, w) = len(self.train.images), self.train.images.hw
@@ -311,6 +329,7 @@ def _subset(data: DataparserOutputs, fraction: float, seed: int) -> DataparserOu
     return dataclasses.replace(
         data,
         images=SubsetSource(data.images, idx.numpy()),
+        masks=None if data.masks is None else SubsetSource(data.masks, idx.numpy()),
         cameras=data.cameras[idx],
         image_names=[data.image_names[i] for i in idx.tolist()],
     )

@@ -38,6 +38,8 @@ class DataparserOutputs:
         split: which split this is.
         ndc_focal: for forward-facing captures, the (shared) focal length in pixels used by the NDC warp.
         ndc_box: for forward-facing captures, the scene box in NDC units (used when NDC rays are on).
+        masks: per-image masks (nerfstudio's ``mask_path``): pixels whose mask is dark (< 128) are never trained
+            on; None = every pixel trains.
         metadata: parser-specific extras (e.g. the pose transform applied, video cache paths).
         source: the file this split was read from (named in the errors of :meth:`check`; default: the images').
         field_names: how the format names the checked quantities in its files, for error messages: keys "c2w",
@@ -60,6 +62,7 @@ class DataparserOutputs:
     split: str
     ndc_focal: float | None = None
     ndc_box: Tensor | None = None
+    masks: ImageSource | None = None
     metadata: dict = dataclasses.field(default_factory=dict)
     source: Path | None = None
     field_names: dict[str, str] = dataclasses.field(default_factory=dict)
@@ -69,6 +72,9 @@ class DataparserOutputs:
             raise ValueError(
                 f"{len(self.images)} images, {len(self.cameras)} cameras, {len(self.image_names)} names: must match"
             )
+        if self.masks is not None and (len(self.masks) != len(self.images) or self.masks.hw != self.images.hw):
+            raise ValueError(f"{len(self.masks)} masks of {self.masks.hw} for {len(self.images)} images of "
+                             f"{self.images.hw}: must match")
         if tuple(self.scene_box.shape) != (2, 3):
             raise ValueError(f"scene_box must be (2, 3), got {tuple(self.scene_box.shape)}")
         self.check()

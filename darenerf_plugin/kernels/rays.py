@@ -30,6 +30,32 @@ def undistort_points(
     return x, y
 
 
+def fisheye_angles(
+    xd: Float[Tensor, " r"], yd: Float[Tensor, " r"], k: Float[Tensor, "r 4"], iterations: int = 20
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Invert the OpenCV fisheye model on normalised image coordinates.
+
+    OpenCV's fisheye (equidistant) model maps the angle theta off the optical axis to the image radius
+    ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)`` (``cv::fisheye``); nerfstudio's
+    OPENCV_FISHEYE cameras follow it. theta is found by Newton's method from theta_d (as ``cv::fisheye::
+    undistortPoints``), clamped to [0, pi].
+
+    Returns:
+        (sin theta * xd / r_d, sin theta * yd / r_d, cos theta): the unit ray in OpenCV camera axes.
+    """
+    k1, k2, k3, k4 = k.unbind(-1)
+    rd = torch.sqrt(xd * xd + yd * yd)
+    theta = rd.clone()
+    for _ in range(iterations):
+        t2 = theta * theta
+        f = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
+        df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        theta = torch.where(df.abs() > 1e-12, theta - f / torch.where(df.abs() > 1e-12, df, torch.ones_like(df)),
+                            theta).clamp(0, torch.pi)
+    s = torch.where(rd > 1e-12, torch.sin(theta) / rd.clamp(min=1e-12), torch.ones_like(rd))
+    return xd * s, yd * s, torch.cos(theta)
+
+
 def pixel_rays(
     c2w: Float[Tensor, "r 3 4"],
     fx: Float[Tensor, " r"],
@@ -39,21 +65,30 @@ def pixel_rays(
     cols: Tensor,
     rows: Tensor,
     distortion: Float[Tensor, "r 4"] | None = None,
+    fisheye: Bool[Tensor, " r"] | None = None,
 ) -> tuple[Float[Tensor, "r 3"], Float[Tensor, "r 3"]]:
     """Rays through pixel centres.
 
     Pixel (col u, row v) covers [u, u+1) x [v, v+1), so its centre is (u + 0.5, v + 0.5) (nerfstudio, HexPlane and
     K-Planes use centres; original NeRF used corners). The camera-space direction is ((x - cx)/fx, -(y - cy)/fy,
-    -1) in OpenGL axes (y up, looking down -z).
+    -1) in OpenGL axes (y up, looking down -z). Rays with ``fisheye`` set use the OpenCV fisheye model with
+    ``distortion`` = (k1, k2, k3, k4) instead (:func:`fisheye_angles`).
 
     Returns:
         origins (R, 3) and unit directions (R, 3) in world space.
     """
     x = (cols.to(fx.dtype) + 0.5 - cx) / fx
     y = (rows.to(fx.dtype) + 0.5 - cy) / fy
+    z = torch.ones_like(x)
     if distortion is not None:
-        x, y = undistort_points(x, y, distortion.to(fx.dtype))
-    d_cam = torch.stack([x, -y, -torch.ones_like(x)], dim=-1)
+        dist = distortion.to(fx.dtype)
+        if fisheye is not None and bool(fisheye.any()):
+            ux, uy = undistort_points(x, y, torch.where(fisheye[:, None], torch.zeros_like(dist), dist))
+            fx_, fy_, fz_ = fisheye_angles(x, y, torch.where(fisheye[:, None], dist, torch.zeros_like(dist)))
+            x, y, z = torch.where(fisheye, fx_, ux), torch.where(fisheye, fy_, uy), torch.where(fisheye, fz_, z)
+        else:
+            x, y = undistort_points(x, y, dist)
+    d_cam = torch.stack([x, -y, -z], dim=-1)
     d = torch.einsum("rij,rj->ri", c2w[:, :3, :3], d_cam)
     d = d / torch.linalg.norm(d, dim=-1, keepdim=True)
     return c2w[:, :3, 3].expand_as(d).contiguous(), d
