@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from darenerf_plugin.cli.common import detect_dataparser
+from darenerf_plugin.launch import detect_dataparser
 from darenerf_plugin.data import orient
 from darenerf_plugin.data_parsers.blender import BlenderDataParserConfig
 from darenerf_plugin.data_parsers.nerfstudio import NerfstudioDataParserConfig
@@ -202,7 +202,7 @@ def test_not_json(ns_scene):
 
 def test_trains_to_the_psnr_of_the_blender_form(static_scene, ns_scene, tmp_path):
     """Equal steps, equal world: the two forms reach the same test PSNR (within 0.2 dB)."""
-    from darenerf_plugin.cli.train import build_config
+    from darenerf_plugin.launch import build_config
     from darenerf_plugin.engine.trainer import Trainer
 
     flags = ["--max-steps", "40", "--datamanager.batch-size", "256", "--model.grid.init-voxels", str(24**3),
