@@ -76,3 +76,7 @@ def report() -> None:
 
 def view() -> None:
     _run("darenerf_plugin.cli.view", "darenerf-view")
+
+
+def process() -> None:
+    _run("darenerf_plugin.cli.process", "darenerf-process")

@@ -32,6 +32,12 @@ class EvalArgs:
     from it: results.model_bytes_compressed, results.psnr_compressed (rendered again only where its decoded planes
     differ) and, for masked models, results.mask_kept_fraction. Without it nothing but the JSON is written;
     DaReNeRF-S still reports its compressed size and kept fraction (encoded in memory, not rendered)."""
+    render_output: Path | None = None
+    """Also write every test view's renders to this folder (test/<name>.png beside <name>_gt.png, test/depth/,
+    test/accumulation/ and their mp4s, as darenerf-render writes them), from the same single render that is scored
+    (ns-eval's --render-output-path)."""
+    outputs: tuple[Literal["rgb", "depth", "accumulation"], ...] = ("rgb",)
+    """What --render-output writes per view: rgb, depth (turbo PNG + raw .npy), accumulation."""
 
 
 def main(args: EvalArgs) -> Path:
@@ -46,7 +52,21 @@ def main(args: EvalArgs) -> Path:
     dm = loaded.pipeline.datamanager
     if dm.num_eval_images() == 0:
         raise ConfigError(f"{loaded.config.data}: the dataset has no test images")
-    ev = evaluate_images(loaded.pipeline.model, dm, None, ALL_METRICS, chunk=args.chunk)
+    writer = on_outputs = None
+    if args.render_output is not None:
+        from darenerf_plugin.engine.render import FrameWriter, RenderOptions, frame_outputs
+
+        writer = FrameWriter(args.render_output, "test",
+                             RenderOptions(outputs=tuple(dict.fromkeys(args.outputs)) or ("rgb",), chunk=args.chunk))
+        h, w = dm.test.images.hw
+        names = dm.test.image_names
+
+        def on_outputs(i, outputs, gt):  # noqa: ANN001, ANN202
+            writer.add(Path(names[i]).stem, frame_outputs(loaded, outputs, h, w), gt)
+    ev = evaluate_images(loaded.pipeline.model, dm, None, ALL_METRICS, chunk=args.chunk, on_outputs=on_outputs,
+                         progress="evaluate")
+    if writer is not None:
+        writer.close()
     extra = None
     model = loaded.pipeline.model
     if args.compressed:
@@ -68,7 +88,7 @@ def main(args: EvalArgs) -> Path:
         print(f"  compressed: {r['model_bytes_compressed']} bytes (dense fp32 {r['model_bytes_dense']}){kept}{psnr_c}")
     for net, why in result["lpips_unavailable"].items():
         print(f"  LPIPS {net}: null ({why})")
-    print(f"  -> {out}")
+    print(f"  -> {out}" + (f" (renders in {args.render_output})" if writer is not None else ""))
     if r["num_nonfinite"]:
         raise NonFiniteRender(f"{r['num_nonfinite']} of {result['num_images']} test renders hold NaN or infinity; "
                               f"their metrics and every mean are null in {out}")

@@ -1,5 +1,5 @@
-"""``darenerf-render --run DIR [--output DIR]``: render the test views (PNG + mp4) and, for dynamic scenes, a
-fixed-view sweep through time."""
+"""``darenerf-render --run DIR [--path spiral|orbit|interpolate|PATH.json] [--outputs rgb depth accumulation]``:
+render the test views (PNG + mp4) and, for dynamic scenes, a fixed-view sweep through time; or a camera path."""
 
 from __future__ import annotations
 
@@ -16,41 +16,156 @@ PROG = "darenerf-render"
 
 @dataclasses.dataclass
 class RenderArgs:
-    """Render a trained run: every test view to PNG (with its ground truth) and an mp4 of them; for a dynamic
-    scene also a sweep through time seen from one fixed test camera."""
+    """Render a trained run. Without --path: every test view to PNG (with its ground truth) and an mp4 of them, and
+    for a dynamic scene a sweep through time seen from one fixed test camera. With --path: a novel-view video along
+    a camera path (nerfstudio's camera-path JSON, e.g. saved from a viewer, or one made here), written as PNG frames,
+    an mp4 and, for made paths, the path itself as camera-path JSON (<name>.camera_path.json) to edit and reuse."""
 
     run: Path
     """The run folder."""
     output: Path | None = None
     """Output folder (default: <run>/renders)."""
+    path: str | None = None
+    """Camera path: spiral (NeRF's LLFF spiral around the average training camera), orbit (one turn around the
+    point the cameras look at, at their mean height and distance), interpolate (through the test cameras in order),
+    or a nerfstudio camera-path JSON file (poses in the run's world, as nerfstudio's viewer saves them)."""
+    frames: int = 120
+    """Frames of a made path (spiral, orbit, interpolate); a JSON path has its own."""
+    width: int | None = None
+    """Render width in pixels (default: the JSON path's render_width, else the training images'). With only one of
+    --width / --height given, the other keeps the aspect ratio."""
+    height: int | None = None
+    """Render height in pixels (default as --width)."""
+    fps: float | None = None
+    """Frame rate of the videos (default: a JSON path's frames / seconds, 30 for made paths, 10 for test views)."""
+    time: Literal["auto", "sweep", "fixed"] = "auto"
+    """Dynamic scenes along a path: sweep = time runs from 0 to 1 over the path; fixed = --fixed-time throughout;
+    auto = the path's own times (camera-path render_time; interpolate: the test cameras' times), else sweep."""
+    fixed_time: float = 0.0
+    """The time of --time fixed, in [0, 1]."""
+    outputs: tuple[Literal["rgb", "depth", "accumulation"], ...] = ("rgb",)
+    """What to write per frame: rgb; depth (turbo colour map PNG + raw values, expected ray distance; NDC scenes:
+    z-depth of the normalised world); accumulation (opacity, grey PNG). Each output also gets its own mp4."""
+    depth_format: Literal["npy", "png16"] = "npy"
+    """Raw depth files: float32 .npy, or 16-bit PNG holding depth x --depth-png-scale."""
+    depth_png_scale: float = 1000.0
+    """16-bit PNG depth units per world unit (1000: millimetres for metric scenes, the TUM RGB-D convention)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where to render."""
     chunk: int = 8192
     """Rays per rendering chunk."""
-    fps: int = 10
-    """Frame rate of the videos."""
     sweep_frames: int = 60
-    """Frames of the time sweep (dynamic scenes)."""
+    """Frames of the time sweep (dynamic scenes, without --path)."""
     sweep_view: int = 0
     """Index of the test camera the time sweep is seen from."""
 
 
-def main(args: RenderArgs) -> list[Path]:
-    from darenerf_plugin.engine.loading import load_run
-    from darenerf_plugin.engine.render import render_test_views, render_time_sweep
+def _size(args: RenderArgs, default_w: int, default_h: int) -> tuple[int, int]:
     from darenerf_plugin.errors import ConfigError
 
+    w, h = args.width, args.height
+    if w is None and h is None:
+        return default_w, default_h
+    if w is None:
+        w = max(1, round(h * default_w / default_h))  # type: ignore[operator]
+    if h is None:
+        h = max(1, round(w * default_h / default_w))
+    if w < 1 or h < 1:
+        raise ConfigError(f"--width / --height must be positive, got {w}x{h}")
+    return w, h
+
+
+def make_path(loaded, args: RenderArgs):  # noqa: ANN001, ANN201
+    """The camera path --path asks for, and its name."""
+    import numpy as np
+
+    from darenerf_plugin.data.poses import average_pose
+    from darenerf_plugin.engine import camera_paths as cp
+    from darenerf_plugin.errors import ConfigError
+
+    dm = loaded.pipeline.datamanager
+    train = dm.train
+    th, tw = train.images.hw
+    if args.path in ("spiral", "orbit", "interpolate"):
+        if args.frames < 2:
+            raise ConfigError(f"--frames must be >= 2, got {args.frames}")
+        w, h = _size(args, tw, th)
+        c2w = train.cameras.c2w.double().numpy()
+        fx, fy = float(train.cameras.fx[0]) * w / tw, float(train.cameras.fy[0]) * h / th
+        box = train.scene_box.double().numpy()
+        if args.path == "spiral":
+            bounds = train.metadata.get("bounds")
+            if bounds is not None:  # forward-facing captures: NeRF's focus depth from the depth bounds
+                depth = cp.llff_focus_depth(np.asarray(bounds))
+            else:
+                avg = average_pose(c2w)
+                depth = float(max((avg[:, 3] - cp.orbit_centre(c2w, box)) @ avg[:, 2], 1e-3))
+            path = cp.spiral(c2w, args.frames, depth, fx, fy, w, h)
+        elif args.path == "orbit":
+            path = cp.orbit(c2w, args.frames, cp.orbit_centre(c2w, box), fx, fy, w, h)
+        else:
+            test = dm.test
+            if test is None or len(test.images) < 2:
+                raise ConfigError("--path interpolate needs at least two test cameras")
+            times = None if test.cameras.times is None else test.cameras.times.double().numpy()
+            path = cp.interpolate(test.cameras.c2w.double().numpy(), test.cameras.fx.double().numpy(),
+                                  test.cameras.fy.double().numpy(), args.frames, w, h, (tw, th), times)
+        path.fps = args.fps or 30.0
+        return path, args.path, True
+    file = Path(args.path)  # type: ignore[arg-type]
+    path = cp.read_camera_path(file)
+    if args.width is not None or args.height is not None:
+        path = cp.resized(path, *_size(args, path.width, path.height))
+    path.fps = args.fps or path.fps or 30.0
+    return path, file.stem, False
+
+
+def main(args: RenderArgs) -> list[Path]:
+    from darenerf_plugin.engine.camera_paths import write_camera_path
+    from darenerf_plugin.engine.loading import load_run
+    from darenerf_plugin.engine.render import (RenderOptions, path_times, render_camera_path, render_test_views,
+                                               render_time_sweep)
+    from darenerf_plugin.errors import ConfigError
+
+    if not 0 <= args.fixed_time <= 1:
+        raise ConfigError(f"--fixed-time must be in [0, 1], got {args.fixed_time}")
+    if args.depth_png_scale <= 0:
+        raise ConfigError(f"--depth-png-scale must be positive, got {args.depth_png_scale}")
+    if args.fps is not None and args.fps <= 0:
+        raise ConfigError(f"--fps must be positive, got {args.fps}")
+    outputs = tuple(dict.fromkeys(args.outputs))
+    if not outputs:
+        raise ConfigError("--outputs needs at least one of rgb, depth, accumulation")
     run = run_dir_arg(args.run)
+    if args.path is not None and args.path not in ("spiral", "orbit", "interpolate") \
+            and not Path(args.path).is_file():
+        raise ConfigError(f"--path {args.path}: neither spiral, orbit, interpolate nor a camera-path JSON file")
     loaded = load_run(run, device=args.device)
     out = args.output or run / "renders"
+    options = RenderOptions(outputs=outputs, depth_format=args.depth_format, depth_png_scale=args.depth_png_scale,
+                            chunk=args.chunk, fps=args.fps or 10.0)
+    if args.path is not None:
+        path, name, made = make_path(loaded, args)
+        options = dataclasses.replace(options, fps=path.fps)
+        if loaded.pipeline.datamanager.train.dynamic:  # the times rendered are part of the path (and its JSON)
+            path.times = path_times(path, args.time, args.fixed_time)
+        for note in path.notes:
+            print(f"  {note}")
+        written = render_camera_path(loaded, path, out, name, options)
+        if made:
+            write_camera_path(path, out / f"{name}.camera_path.json")
+            written.append(out / f"{name}.camera_path.json")
+        print(f"rendered {len(path)} frames ({path.width}x{path.height}, {path.fps:g} fps) to {out / name} "
+              f"and {out / (name + '.mp4')}")
+        return written
     test = loaded.pipeline.datamanager.test
     if test is None or len(test.images) == 0:
         raise ConfigError(f"{loaded.config.data}: no test views to render")
-    written = render_test_views(loaded, out, args.chunk, args.fps)
+    written = render_test_views(loaded, out, options)
     if test.cameras.times is not None:
         if not 0 <= args.sweep_view < len(test.images):
             raise ConfigError(f"--sweep-view must be in [0, {len(test.images) - 1}], got {args.sweep_view}")
-        written += render_time_sweep(loaded, out, args.chunk, args.fps, args.sweep_frames, args.sweep_view)
+        written += render_time_sweep(loaded, out, options, args.sweep_frames, args.sweep_view)
     print(f"rendered {len(test.images)} test views to {out}" +
           (f" and a {args.sweep_frames}-frame time sweep" if test.cameras.times is not None else ""))
     return written

@@ -101,21 +101,28 @@ def orient_and_centre(c2w: np.ndarray, orientation: Orientation = "up", centre: 
             new = apply_transform(np.concatenate([flip, np.zeros((3, 1))], axis=1), new)
         return new, transform
     if orientation in ("up", "vertical"):
-        up = c2w[:, :3, 1].mean(0)
-        up = up / np.linalg.norm(up)
-        if orientation == "vertical":
-            _, s, vh = np.linalg.svd(c2w[:, :3, 0], full_matrices=False)
-            if s[1] > 0.17 * np.sqrt(len(c2w)):  # x axes span a plane: its normal is vertical
-                v = vh[2]
-                up = v if float(v @ up) > 0 else -v
-            else:  # x axes nearly parallel: remove that direction from the mean up
-                up = up - vh[0] * float(up @ vh[0])
-                up = up / np.linalg.norm(up)
+        up = vertical_up(c2w) if orientation == "vertical" else _unit(c2w[:, :3, 1].mean(0))
         rot = rotation_between(up, np.array([0.0, 0.0, 1.0]))
     else:
         rot = np.eye(3)
     transform = np.concatenate([rot, (rot @ -t)[:, None]], axis=1)
     return apply_transform(transform, c2w), transform
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def vertical_up(c2w: np.ndarray) -> np.ndarray:
+    """nerfstudio's ``vertical`` up direction: when the cameras' x axes span a plane (a rig turning around the
+    scene, held level), its normal on the side of the mean camera up; otherwise the mean up with the dominant x
+    direction removed."""
+    up = _unit(c2w[:, :3, 1].mean(0))
+    _, s, vh = np.linalg.svd(c2w[:, :3, 0], full_matrices=False)
+    if s[1] > 0.17 * np.sqrt(len(c2w)):
+        v = vh[2]
+        return v if float(v @ up) > 0 else -v
+    return _unit(up - vh[0] * float(up @ vh[0]))
 
 
 def apply_transform(transform: np.ndarray, c2w: np.ndarray) -> np.ndarray:

@@ -261,8 +261,11 @@ class CameraFrames:
     def ensure(self) -> Path:
         """Build the cache file unless a complete one exists; returns its path."""
         if self._array is None and not self.is_cached():
+            from darenerf_plugin.utils.progress import track
+
             with cache_errors(self.path):
-                write_npy_stream(self.path, self.shape, np.uint8, self._frames())
+                frames = track(self._frames(), f"frame cache {self.info.path.name}", total=self.count)
+                write_npy_stream(self.path, self.shape, np.uint8, frames)
                 atomic_write_text(self.path.with_suffix(".json"), json.dumps(self.key_fields, indent=1) + "\n")
         return self.path
 

@@ -143,7 +143,9 @@ def score_image(pred: Tensor, gt: Tensor, keys: Sequence[str], unavailable: dict
 @torch.no_grad()
 def evaluate_images(model: Any, datamanager: Any, ids: Sequence[int] | None = None,
                     keys: Sequence[str] = ("psnr",), chunk: int = 8192,
-                    on_image: Callable[[int, Tensor, Tensor], None] | None = None) -> ImageEvaluation:
+                    on_image: Callable[[int, Tensor, Tensor], None] | None = None,
+                    on_outputs: Callable[[int, dict[str, Tensor], Tensor], None] | None = None,
+                    progress: str | None = None) -> ImageEvaluation:
     """Render the test images ``ids`` (all when None) once each with ``model`` and score them.
 
     Args:
@@ -153,7 +155,12 @@ def evaluate_images(model: Any, datamanager: Any, ids: Sequence[int] | None = No
         keys: metrics to compute (a subset of :data:`ALL_METRICS`; empty for renders only).
         chunk: rays per rendering chunk.
         on_image: called as ``on_image(i, pred (H, W, 3), gt (H, W, 3))`` with the clamped render on the CPU.
+        on_outputs: called as ``on_outputs(i, outputs, gt)`` with every flat output of the render (rgb, depth,
+            accumulation; (H*W, ...) on the CPU), for writers of depth and opacity images.
+        progress: a progress-bar label (None: no bar, e.g. inside the training loop's own bar).
     """
+    from darenerf_plugin.utils.progress import track
+
     total = datamanager.num_eval_images()
     ids = list(range(total)) if ids is None else list(ids)
     names = getattr(getattr(datamanager, "test", None), "image_names", None)
@@ -165,10 +172,11 @@ def evaluate_images(model: Any, datamanager: Any, ids: Sequence[int] | None = No
     was_training = model.training
     model.eval()
     try:
-        for i in ids:
+        for i in (ids if progress is None else track(ids, progress)):
             rays, gt = datamanager.eval_image(i)
             t0 = time.perf_counter()
-            pred = model.render(rays, chunk=chunk)["rgb"].view(gt.shape).clamp(0, 1)
+            out = model.render(rays, chunk=chunk)
+            pred = out["rgb"].view(gt.shape).clamp(0, 1)
             if pred.device.type == "cuda":
                 torch.cuda.synchronize()
             t1 = time.perf_counter()
@@ -181,6 +189,8 @@ def evaluate_images(model: Any, datamanager: Any, ids: Sequence[int] | None = No
             metric_s += time.perf_counter() - t1
             if on_image is not None:
                 on_image(i, pred, gt)
+            if on_outputs is not None:
+                on_outputs(i, {k: v.cpu() for k, v in out.items() if isinstance(v, Tensor)}, gt)
     finally:
         model.train(was_training)
     return ImageEvaluation(rows, keys, render_s, metric_s, rays_n, unavailable)

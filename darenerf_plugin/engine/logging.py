@@ -107,6 +107,11 @@ class RunLogger:
             task = progress.add_task("train", total=total, completed=start, info="")
             yield _Bar(progress, task, total)
 
+    def image(self, step: int, tag: str, img: Any) -> None:
+        """A uint8 (H, W, 3) image in TensorBoard (nothing without TensorBoard)."""
+        if self._tb is not None:
+            self._tb.add_image(tag, img, step, dataformats="HWC")
+
     def close(self) -> None:
         self.metrics.close()
         self.events.close()
@@ -124,6 +129,9 @@ class NullLogger:
         pass
 
     def scalars(self, step: int, seconds: float, values: dict[str, Any]) -> None:
+        pass
+
+    def image(self, step: int, tag: str, img: Any) -> None:
         pass
 
     @contextlib.contextmanager

@@ -1,4 +1,5 @@
-"""Rendering of a trained run: test views to PNG and mp4, and a fixed-view sweep through time."""
+"""Rendering of a trained run: test views, a fixed-view sweep through time, and camera paths, each to PNG frames and
+mp4, with the outputs asked for (rgb, depth, accumulation; see :mod:`darenerf_plugin.engine.outputs`)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from darenerf_plugin.data.cameras import Cameras
+from darenerf_plugin.engine import outputs as O
+from darenerf_plugin.engine.camera_paths import CameraPath
 from darenerf_plugin.engine.evaluate import evaluate_images
 from darenerf_plugin.engine.loading import LoadedRun
 from darenerf_plugin.utils.io import atomic_write
+from darenerf_plugin.utils.progress import track
 
 
 def to_uint8(img: torch.Tensor) -> np.ndarray:
@@ -44,40 +49,159 @@ def write_png(path: Path, img: np.ndarray) -> None:
     atomic_write(path, lambda fh: iio.imwrite(fh, img, extension=".png"))  # never a torn PNG on interruption
 
 
-def render_test_views(loaded: LoadedRun, out: Path, chunk: int, fps: int) -> list[Path]:
-    """Every test view to ``out/test/<name>.png`` (+ ``_gt``) and ``out/test.mp4``."""
-    names = loaded.pipeline.datamanager.test.image_names  # type: ignore[union-attr]
-    frames: list[np.ndarray] = []
-    written: list[Path] = []
+class VideoWriter:
+    """H.264 mp4 written frame by frame (nothing held in memory); renamed into place when closed."""
 
-    def save(i: int, pred: torch.Tensor, gt: torch.Tensor) -> None:
-        stem = Path(names[i]).stem
-        img = to_uint8(pred)
-        write_png(out / "test" / f"{stem}.png", img)
-        write_png(out / "test" / f"{stem}_gt.png", to_uint8(gt))
-        frames.append(img)
-        written.append(out / "test" / f"{stem}.png")
+    def __init__(self, path: Path, fps: float):
+        self.path, self.fps = path, fps
+        self._writer = None
+        self._tmp = path.with_name(f".{path.name}.tmp.mp4")
 
-    evaluate_images(loaded.pipeline.model, loaded.pipeline.datamanager, None, (), chunk=chunk, on_image=save)
-    write_video(out / "test.mp4", frames, fps)
-    return written + [out / "test.mp4"]
+    def add(self, frame: np.ndarray) -> None:
+        import imageio
+
+        if self._writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = imageio.get_writer(self._tmp, fps=self.fps, codec="libx264", quality=8,
+                                              macro_block_size=1, ffmpeg_log_level="error")
+        h, w = frame.shape[:2]
+        if h % 2 or w % 2:  # yuv420p needs even sizes: pad by one edge row/column
+            frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+        self._writer.append_data(frame)
+
+    def close(self) -> Path | None:
+        if self._writer is None:
+            return None
+        self._writer.close()
+        self._tmp.replace(self.path)
+        return self.path
+
+
+@dataclasses.dataclass
+class RenderOptions:
+    """What each rendered frame produces."""
+
+    outputs: tuple[str, ...] = ("rgb",)
+    depth_format: O.DepthFormat = "npy"
+    depth_png_scale: float = 1000.0
+    chunk: int = 8192
+    fps: float = 10.0
+
+
+class FrameWriter:
+    """Writes the frames of one sequence: ``<folder>/<stem>.png`` (rgb, with ``<stem>_gt.png`` where a ground truth
+    exists), ``<folder>/depth/<stem>.png`` (turbo) + ``<folder>/depth_raw/<stem>.npy|png``,
+    ``<folder>/accumulation/<stem>.png``, and one video per output: ``<name>.mp4``, ``<name>_depth.mp4``,
+    ``<name>_accumulation.mp4``."""
+
+    def __init__(self, out: Path, name: str, options: RenderOptions):
+        self.folder = out / name
+        self.options = options
+        self.videos = {k: VideoWriter(out / (f"{name}.mp4" if k == "rgb" else f"{name}_{k}.mp4"), options.fps)
+                       for k in options.outputs}
+        self.depth_range: tuple[float, float] | None = None
+        self.written: list[Path] = []
+
+    def add(self, stem: str, result: dict[str, torch.Tensor], gt: torch.Tensor | None = None) -> None:
+        opts = self.options
+        if "rgb" in opts.outputs:
+            img = to_uint8(result["rgb"])
+            write_png(self.folder / f"{stem}.png", img)
+            self.written.append(self.folder / f"{stem}.png")
+            if gt is not None:
+                write_png(self.folder / f"{stem}_gt.png", to_uint8(gt))
+            self.videos["rgb"].add(img)
+        if "depth" in opts.outputs:
+            depth, acc = result["depth"].numpy(), result["accumulation"].numpy()
+            if self.depth_range is None:
+                self.depth_range = O.depth_range(depth, acc)
+            img = O.turbo(depth, *self.depth_range)
+            write_png(self.folder / "depth" / f"{stem}.png", img)
+            self.written.append(O.save_raw_depth(self.folder / "depth_raw" / stem, depth, opts.depth_format,
+                                                 opts.depth_png_scale))
+            self.videos["depth"].add(img)
+        if "accumulation" in opts.outputs:
+            img = O.grey(result["accumulation"].numpy())
+            write_png(self.folder / "accumulation" / f"{stem}.png", img)
+            self.videos["accumulation"].add(img)
+
+    def close(self) -> list[Path]:
+        videos = [v.close() for v in self.videos.values()]
+        return self.written + [v for v in videos if v is not None]
+
+
+def frame_outputs(loaded: LoadedRun, out: dict[str, torch.Tensor], h: int, w: int) -> dict[str, torch.Tensor]:
+    """The renderer's flat outputs as images on the CPU: rgb (H, W, 3), depth and accumulation (H, W)."""
+    ndc = loaded.pipeline.datamanager.plan.ndc
+    return {"rgb": out["rgb"].view(h, w, 3).clamp(0, 1).cpu(),
+            "accumulation": out["accumulation"].view(h, w).cpu(),
+            "depth": O.expected_depth(out["depth"], out["accumulation"], ndc).view(h, w).cpu()}
+
+
+def render_test_views(loaded: LoadedRun, out: Path, options: RenderOptions) -> list[Path]:
+    """Every test view to ``out/test/`` (prediction and ground truth) and ``out/test*.mp4``, each rendered once
+    through the evaluation path."""
+    dm = loaded.pipeline.datamanager
+    names = dm.test.image_names  # type: ignore[union-attr]
+    h, w = dm.test.images.hw  # type: ignore[union-attr]
+    writer = FrameWriter(out, "test", options)
+
+    def save(i: int, outputs: dict[str, torch.Tensor], gt: torch.Tensor) -> None:
+        writer.add(Path(names[i]).stem, frame_outputs(loaded, outputs, h, w), gt)
+
+    evaluate_images(loaded.pipeline.model, dm, None, (), chunk=options.chunk, on_outputs=save,
+                    progress="render test views")
+    return writer.close()
 
 
 @torch.no_grad()
-def render_time_sweep(loaded: LoadedRun, out: Path, chunk: int, fps: int, frames: int, view: int = 0) -> list[Path]:
+def render_time_sweep(loaded: LoadedRun, out: Path, options: RenderOptions, frames: int, view: int = 0
+                      ) -> list[Path]:
     """A fixed test camera rendered at ``frames`` times evenly spaced in [0, 1] (dynamic scenes)."""
     dm = loaded.pipeline.datamanager
     test = dm.test
     assert test is not None and test.cameras.times is not None
     cam = test.cameras[view]
     h, w = test.images.hw
-    imgs = []
-    for k, t in enumerate(torch.linspace(0, 1, frames).tolist()):
+    writer = FrameWriter(out, "time_sweep", options)
+    for k, t in enumerate(track(torch.linspace(0, 1, frames).tolist(), "render time sweep")):
         cam_t = dataclasses.replace(cam, times=torch.tensor([t], dtype=torch.float32))
         batch = dm.rays_for_camera(cam_t, h, w, test)
-        rgb = loaded.pipeline.model.render(batch, chunk=chunk)["rgb"].view(h, w, 3).cpu()
-        img = to_uint8(rgb)
-        write_png(out / "time_sweep" / f"t{k:04d}.png", img)
-        imgs.append(img)
-    write_video(out / "time_sweep.mp4", imgs, fps)
-    return [out / "time_sweep.mp4"]
+        writer.add(f"t{k:04d}", frame_outputs(loaded, loaded.pipeline.model.render(batch, chunk=options.chunk), h, w))
+    return writer.close()
+
+
+def path_times(path: CameraPath, mode: str, fixed: float) -> np.ndarray:
+    """Times of a path's frames: auto = the path's own (camera-path render_time) or else a sweep; sweep = evenly
+    from 0 to 1; fixed = ``fixed`` everywhere."""
+    n = len(path)
+    if mode == "fixed":
+        return np.full(n, fixed)
+    if mode == "auto" and path.times is not None:
+        return path.times
+    return np.linspace(0.0, 1.0, n)
+
+
+@torch.no_grad()
+def render_camera_path(loaded: LoadedRun, path: CameraPath, out: Path, name: str, options: RenderOptions,
+                       time_mode: str = "auto", fixed_time: float = 0.0) -> list[Path]:
+    """Render every camera of ``path`` to ``out/<name>/<frame>.png`` and ``out/<name>.mp4``.
+
+    Rays follow the run's conventions (NDC with the training focal and size for NDC scenes); dynamic scenes get the
+    times of :func:`path_times`, static ones none.
+    """
+    dm = loaded.pipeline.datamanager
+    data = dm.train
+    times = path_times(path, time_mode, fixed_time) if data.cameras.times is not None else None
+    writer = FrameWriter(out, name, options)
+    h, w = path.height, path.width
+    for i in track(range(len(path)), f"render {name}"):
+        cam = Cameras(
+            c2w=torch.from_numpy(path.c2w[i : i + 1]).float(),
+            fx=torch.tensor([path.fx[i]], dtype=torch.float32), fy=torch.tensor([path.fy[i]], dtype=torch.float32),
+            cx=torch.tensor([path.cx[i]], dtype=torch.float32), cy=torch.tensor([path.cy[i]], dtype=torch.float32),
+            width=torch.tensor([w]), height=torch.tensor([h]),
+            times=None if times is None else torch.tensor([times[i]], dtype=torch.float32))
+        batch = dm.rays_for_camera(cam, h, w, data)
+        writer.add(f"{i:05d}", frame_outputs(loaded, loaded.pipeline.model.render(batch, chunk=options.chunk), h, w))
+    return writer.close()

@@ -332,10 +332,29 @@ class Trainer:
         ids = evenly_spaced(dm.num_eval_images(), n_images)
         if not ids:
             return None
-        ev = evaluate_images(self.model, dm, ids, ("psnr",), chunk=self.config.eval_chunk)
+        first: dict = {}
+
+        def keep_first(i: int, outputs: dict, gt: torch.Tensor) -> None:
+            if not first:
+                first.update(outputs=outputs, gt=gt)
+        ev = evaluate_images(self.model, dm, ids, ("psnr",), chunk=self.config.eval_chunk, on_outputs=keep_first)
+        if first and self.dist.is_main:
+            self._log_test_view(first["outputs"], first["gt"])
         if ev.num_nonfinite:
             self.logger.event(self.step, f"test renders not finite: {ev.num_nonfinite} of {len(ids)} images")
         return ev.means()["psnr"]
+
+    def _log_test_view(self, outputs: dict, gt: torch.Tensor) -> None:
+        """TensorBoard image ``test_view`` at each evaluation: rgb | depth (turbo) | error of the first test view."""
+        from darenerf_plugin.engine import outputs as O
+
+        h, w = gt.shape[:2]
+        rgb = (outputs["rgb"].view(h, w, 3).clamp(0, 1).numpy() * 255 + 0.5).astype("uint8")
+        depth = O.expected_depth(outputs["depth"], outputs["accumulation"], self.datamanager.plan.ndc).view(h, w)
+        acc = outputs["accumulation"].view(h, w).numpy()
+        d = depth.numpy()
+        img = O.panel(rgb, O.turbo(d, *O.depth_range(d, acc)), (gt.numpy() * 255 + 0.5).astype("uint8"))
+        self.logger.image(self.step, "test_view", img)
 
     def train(self) -> Path:
         """Train to ``max_steps``; returns the run folder."""

@@ -225,7 +225,9 @@ def encode_model(model: nn.Module, method: str = "", step: int = 0,
     codecs = {**SECTION_CODECS, "values": options.values_codec}
     streams: dict[str, bytearray] = {name: bytearray() for name in codecs}
     tensors: list[dict[str, Any]] = []
-    for key, t in state.items():
+    from darenerf_plugin.utils.progress import track
+
+    for key, t in track(list(state.items()), "encode model tensors"):
         if key in mask_keys:
             continue  # stored as the bit mask of its coefficient tensor
         entry: dict[str, Any] = {"key": key, "shape": list(t.shape)}

@@ -1,0 +1,118 @@
+"""``darenerf-process images DIR --output OUT`` / ``darenerf-process video FILE --output OUT``: from a folder of photos
+or a video to a dataset (LLFF and nerfstudio form) with pycolmap structure-from-motion, as ns-process-data does."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Annotated, Union
+
+import tyro
+
+from darenerf_plugin.cli.common import cli_errors
+from darenerf_plugin.process.sfm import CameraModel, Matching
+
+PROG = "darenerf-process"
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+@dataclasses.dataclass
+class _Common:
+    output: Path
+    """Dataset folder to write (images/, images_N/, sparse/0, poses_bounds.npy, transforms.json, sparse_pc.ply;
+    the SfM work files in colmap/). Must be empty or absent."""
+    camera_model: CameraModel = "OPENCV"
+    """COLMAP camera model shared by all images: SIMPLE_PINHOLE, PINHOLE (no distortion), SIMPLE_RADIAL, OPENCV
+    (k1, k2, p1, p2; ns-process-data's default). Models with distortion are undistorted to PINHOLE."""
+    matching: Matching = "exhaustive"
+    """Feature matching: exhaustive (every pair; best up to a few hundred images) or sequential (neighbours in
+    name order plus loop detection; for video frames)."""
+    min_registered: float = 0.9
+    """Stop with an error when the largest model registers fewer than this fraction of the images."""
+    max_image_size: int = 3200
+    """SIFT runs on images downscaled to at most this many pixels on the longer side."""
+    num_downscales: int = 3
+    """Write images_2/, images_4/, ... up to 2^N (factors that leave at least 16 px)."""
+    threads: int = -1
+    """CPU threads of COLMAP (-1: all)."""
+    gpu: bool = False
+    """Run SIFT and matching on the GPU (needs a CUDA build of pycolmap)."""
+
+
+@dataclasses.dataclass
+class Images(_Common):
+    """Reconstruct a folder of photos of one scene."""
+
+    data: Annotated[Path, tyro.conf.Positional] = Path(".")
+    """Folder of images (.png, .jpg)."""
+
+
+@dataclasses.dataclass
+class Video(_Common):
+    """Sample a video's frames (the sharpest of each stretch) and reconstruct them."""
+
+    data: Annotated[Path, tyro.conf.Positional] = Path(".")
+    """The video file."""
+    num_frames: int = 300
+    """Frames to keep, spread evenly over the video (ns-process-data's num_frames_target)."""
+    skip_blurry: bool = True
+    """Keep the sharpest frame of each stretch (variance of the Laplacian) instead of its first."""
+
+
+Command = Union[Annotated[Images, tyro.conf.subcommand("images")], Annotated[Video, tyro.conf.subcommand("video")]]
+
+
+def main(args: Images | Video) -> Path:
+    from darenerf_plugin.process.export import write_dataset
+    from darenerf_plugin.process.frames import ProcessError, extract_frames
+    from darenerf_plugin.process.sfm import SfmOptions, reconstruct
+
+    out = Path(args.output)
+    if out.exists() and any(out.iterdir()):
+        raise ProcessError(f"{out}: output folder is not empty (choose a new one)")
+    if not 0 < args.min_registered <= 1:
+        raise ProcessError(f"--min-registered must be in (0, 1], got {args.min_registered}")
+    t0 = time.perf_counter()
+    work = out / "colmap"
+    raw = work / "input"
+    raw.mkdir(parents=True)
+    if isinstance(args, Video):
+        files = extract_frames(args.data, raw, args.num_frames, args.skip_blurry)
+        print(f"  {len(files)} frames of {args.data} -> {raw}")
+    else:
+        if not args.data.is_dir():
+            raise ProcessError(f"{args.data}: image folder is missing")
+        files = sorted(p for p in args.data.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise ProcessError(f"{args.data}: holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        for f in files:
+            shutil.copyfile(f, raw / f.name)
+    options = SfmOptions(camera_model=args.camera_model, matching=args.matching, min_registered=args.min_registered,
+                         max_image_size=args.max_image_size, threads=args.threads, gpu=args.gpu)
+    result = reconstruct(raw, work / "sfm", options)
+    summary = write_dataset(result.model_dir, result.image_dir, out, args.num_downscales)
+    summary.update(registered=result.registered, input_images=result.total, seconds=result.seconds,
+                   total_seconds=time.perf_counter() - t0, camera_model=args.camera_model, matching=args.matching)
+    (out / "process.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"{result.registered} of {result.total} images registered, {summary['points']} points "
+          f"({summary['total_seconds']:.0f} s) -> {out}")
+    if summary["forward_facing"]:
+        print(f"  train: darenerf-train darenerf --data {out}   (LLFF form, NDC rays; --format nerfstudio for the "
+              "other form)")
+    else:
+        print(f"  the views span {summary['view_spread_deg']:.0f} degrees (not forward-facing): train with "
+              f"darenerf-train darenerf --data {out} --format nerfstudio")
+    return out
+
+
+def entrypoint() -> None:
+    with cli_errors(PROG):
+        main(tyro.cli(Command, prog=PROG, description="From a folder of photos or a video to a dataset, with "
+                      "pycolmap structure-from-motion (features, matching, mapping, undistortion)."))
+
+
+if __name__ == "__main__":
+    entrypoint()
