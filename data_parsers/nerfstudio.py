@@ -389,8 +389,8 @@ class NerfstudioDataParser(DataParser):
     def _source_files(self) -> list[Path]:
         """The frames' file_path values resolved, in frame order (before any images_N/ substitution)."""
         meta = self._meta
-        files = sorted(confined_path(self.config.data, fr["file_path"], self.transforms_path, "file_path")
-                       for fr in meta["frames"])
+        files = sorted((confined_path(self.config.data, fr["file_path"], self.transforms_path, "file_path")
+                        for fr in meta["frames"]), key=str)  # the order of _frames (by path string)
         _ = self._frames  # validates everything first
         return files
 

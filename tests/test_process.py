@@ -99,6 +99,10 @@ def test_unrelated_images_stop_with_how_many_registered(tmp_path):
         iio.imwrite(tmp_path / "noise" / f"n{i}.png", rng.integers(0, 255, (64, 64, 3), dtype=np.uint8))
     with pytest.raises(UserError, match=r"only \d of 4 images registered.*try:"):
         main(Images(data=tmp_path / "noise", output=tmp_path / "ds", camera_model="PINHOLE", threads=1))
+    assert not (tmp_path / "ds").exists()  # nothing left behind
+    with pytest.raises(UserError, match="image folder is missing"):
+        main(Images(data=tmp_path / "none", output=tmp_path / "ds2"))
+    assert not (tmp_path / "ds2").exists()
 
 
 def test_video_frames_keep_the_sharpest_of_each_stretch(tmp_path):

@@ -46,7 +46,7 @@ class _Common:
 class Images(_Common):
     """Reconstruct a folder of photos of one scene."""
 
-    data: Annotated[Path, tyro.conf.Positional] = Path(".")
+    data: Annotated[Path, tyro.conf.Positional] = tyro.MISSING
     """Folder of images (.png, .jpg)."""
 
 
@@ -54,7 +54,7 @@ class Images(_Common):
 class Video(_Common):
     """Sample a video's frames (the sharpest of each stretch) and reconstruct them."""
 
-    data: Annotated[Path, tyro.conf.Positional] = Path(".")
+    data: Annotated[Path, tyro.conf.Positional] = tyro.MISSING
     """The video file."""
     num_frames: int = 300
     """Frames to keep, spread evenly over the video (ns-process-data's num_frames_target)."""
@@ -66,15 +66,40 @@ Command = Union[Annotated[Images, tyro.conf.subcommand("images")], Annotated[Vid
 
 
 def main(args: Images | Video) -> Path:
-    from darenerf_plugin.process.export import write_dataset
-    from darenerf_plugin.process.frames import ProcessError, extract_frames
-    from darenerf_plugin.process.sfm import SfmOptions, reconstruct
+    """Validate the input, then process it (a failed reconstruction removes the output folder it created)."""
+    from darenerf_plugin.process.frames import ProcessError
 
     out = Path(args.output)
     if out.exists() and any(out.iterdir()):
         raise ProcessError(f"{out}: output folder is not empty (choose a new one)")
     if not 0 < args.min_registered <= 1:
         raise ProcessError(f"--min-registered must be in (0, 1], got {args.min_registered}")
+    if isinstance(args, Video):
+        if not args.data.is_file():
+            raise ProcessError(f"{args.data}: video file is missing")
+    else:
+        if not args.data.is_dir():
+            raise ProcessError(f"{args.data}: image folder is missing")
+        files = sorted(p for p in args.data.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise ProcessError(f"{args.data}: holds no images ({', '.join(IMAGE_SUFFIXES)})")
+    created = not out.exists()
+    try:
+        return _process(args, out)
+    except ProcessError:  # a capture that does not reconstruct leaves nothing behind (the folder was empty)
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        else:
+            for child in out.iterdir():
+                shutil.rmtree(child, ignore_errors=True) if child.is_dir() else child.unlink()
+        raise
+
+
+def _process(args: Images | Video, out: Path) -> Path:
+    from darenerf_plugin.process.export import write_dataset
+    from darenerf_plugin.process.frames import extract_frames
+    from darenerf_plugin.process.sfm import SfmOptions, reconstruct
+
     t0 = time.perf_counter()
     work = out / "colmap"
     raw = work / "input"
@@ -83,12 +108,7 @@ def main(args: Images | Video) -> Path:
         files = extract_frames(args.data, raw, args.num_frames, args.skip_blurry)
         print(f"  {len(files)} frames of {args.data} -> {raw}")
     else:
-        if not args.data.is_dir():
-            raise ProcessError(f"{args.data}: image folder is missing")
-        files = sorted(p for p in args.data.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        if not files:
-            raise ProcessError(f"{args.data}: holds no images ({', '.join(IMAGE_SUFFIXES)})")
-        for f in files:
+        for f in sorted(p for p in args.data.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
             shutil.copyfile(f, raw / f.name)
     options = SfmOptions(camera_model=args.camera_model, matching=args.matching, min_registered=args.min_registered,
                          max_image_size=args.max_image_size, threads=args.threads, gpu=args.gpu)
