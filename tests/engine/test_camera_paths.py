@@ -138,3 +138,20 @@ def test_turbo_range_and_endpoints():
     img = turbo(depth, lo, hi)
     assert img.dtype == np.uint8 and img.shape == (10, 10, 3)
     np.testing.assert_array_equal(img[0, 0], turbo(np.array([[-5.0]]), lo, hi)[0, 0])  # clipped below
+
+
+def test_reads_the_paths_the_viewer_saves(tmp_path):
+    """The viewer's camera-path writer and the renderer's reader agree on every frame."""
+    from darenerf_plugin.viewer.camera_path import Keyframe, camera_path_dict, interpolate, write_camera_path
+
+    a, b = np.eye(4), np.eye(4)
+    b[:3, 3] = [1.0, 0.5, -0.2]
+    kfs = [Keyframe(a, 60.0, 1.5, 0.0), Keyframe(b, 40.0, 1.5, 1.0)]
+    f = write_camera_path(tmp_path / "v.json", camera_path_dict(kfs, fps=8, transition_sec=1.0, render_width=30,
+                                                                   render_height=20))
+    path = cp.read_camera_path(f)
+    frames = interpolate(kfs, 8)
+    assert len(path) == 8 and path.fps == pytest.approx(8)
+    np.testing.assert_allclose(path.c2w, np.stack([c[:3] for c, _, _ in frames]), atol=1e-12)
+    np.testing.assert_allclose(path.fy, [10 / math.tan(math.radians(fov) / 2) for _, fov, _ in frames])
+    np.testing.assert_allclose(path.times, [t for _, _, t in frames])
