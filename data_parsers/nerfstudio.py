@@ -38,7 +38,8 @@ from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
 from darenerf_plugin.data.validate import check_rigid, image_header
-from darenerf_plugin.data_parsers.blender import _finite_number, _load_json
+from darenerf_plugin.data.validate import read_json_object as _load_json
+from darenerf_plugin.data_parsers.blender import _finite_number
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.utils.io import confined_path
