@@ -6,9 +6,11 @@ everything else runs on scenes generated here or on the scene bundled in ``scene
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +22,22 @@ SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
 BUNDLED_SCENE = REPO / "scenes" / "twister"
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+@contextlib.contextmanager
+def rejected(match: str):
+    """Expect a call with a deliberately wrong argument to fail: with the function's own ``ValueError`` matching
+    ``match`` (what a caller without a type checker gets), or, where the argument also breaks the annotation, with
+    the error of the suite's jaxtyping / beartype import hook, which checks it first."""
+    from beartype.roar import BeartypeCallHintViolation
+    from jaxtyping import TypeCheckError
+
+    with pytest.raises(Exception) as info:
+        yield
+    if isinstance(info.value, (TypeCheckError, BeartypeCallHintViolation)):
+        return
+    assert isinstance(info.value, ValueError), repr(info.value)
+    assert re.search(match, str(info.value)), f"{match!r} not in {info.value}"
+
 
 requires_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 """The one marker of tests that need a GPU: ``@requires_cuda`` (from tests.conftest); skipped without one."""

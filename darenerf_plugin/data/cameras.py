@@ -78,7 +78,7 @@ class Cameras:
             times=None if times is None else times.float(),
         )
 
-    def scaled(self, factor: float) -> "Cameras":
+    def scaled(self, factor: int | float) -> "Cameras":
         """The same cameras for images resized by ``1 / factor`` (downscale by ``factor``)."""
         w = torch.div(self.width, factor, rounding_mode="floor").to(torch.int64)
         h = torch.div(self.height, factor, rounding_mode="floor").to(torch.int64)

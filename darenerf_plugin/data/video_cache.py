@@ -28,6 +28,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import IO
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 from darenerf_plugin.data.image_files import MAX_PIXELS
 from darenerf_plugin.data.images import ImageSource, downscale_area
@@ -135,7 +136,7 @@ def decode_frames(path: Path, start: int, count: int) -> Iterator[np.ndarray]:
         raise DataError(path, f"frame {n}", f"the stream ends after {n} frames; frames {start}..{end - 1} are needed")
 
 
-def write_npy_stream(path: Path, shape: tuple[int, ...], dtype: np.dtype, chunks: Iterable[np.ndarray]) -> None:
+def write_npy_stream(path: Path, shape: tuple[int, ...], dtype: DTypeLike, chunks: Iterable[np.ndarray]) -> None:
     """Atomically write an ``.npy`` file from consecutive leading-axis chunks (never holding the whole array).
 
     Raises:
@@ -178,7 +179,7 @@ def _remove_stale_temps(path: Path) -> None:
             pass
 
 
-def open_npy(path: Path, shape: tuple[int, ...], dtype: np.dtype) -> np.memmap | None:
+def open_npy(path: Path, shape: tuple[int, ...], dtype: DTypeLike) -> np.memmap | None:
     """Memory-map a cached ``.npy`` if it exists and has the expected shape and dtype, else None."""
     if not path.is_file():
         return None
@@ -331,7 +332,7 @@ class VideoFrameSource(ImageSource):
         return [c.array() for c in self.cameras]
 
 
-def derived_cache(frames: CameraFrames, kind: str, params: dict, shape: tuple[int, ...], dtype: np.dtype,
+def derived_cache(frames: CameraFrames, kind: str, params: dict, shape: tuple[int, ...], dtype: DTypeLike,
                   compute: Callable[[], Iterable[np.ndarray]]) -> np.memmap:
     """A per-camera array derived from cached frames (importance weights), cached beside the frame cache.
 

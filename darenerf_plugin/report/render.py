@@ -76,7 +76,7 @@ def final_evaluation(entry: dict[str, Any]) -> dict[str, Any] | None:
     return entry["evaluations"][-1] if entry["evaluations"] else None
 
 
-def _trigger_eval(entry: dict[str, Any], kind: str, value: float) -> dict[str, Any] | None:
+def _trigger_eval(entry: dict[str, Any], kind: str, value: int | float) -> dict[str, Any] | None:
     for e in entry["evaluations"]:
         if any(t["kind"] == kind and t["value"] == value for t in e["triggers"]):
             return e

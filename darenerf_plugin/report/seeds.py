@@ -65,11 +65,11 @@ def _points(entry: dict[str, Any]) -> dict[str, float]:
         curve = (e.get("curve") or {}).get("psnr")
         for t in e.get("triggers", []):
             if curve is not None and t.get("kind") in ("step", "budget"):
-                out[f"{t['kind']} {t['value']:g}"] = curve
+                out[f"{t['kind']} {t['value']:g}"] = float(curve)
         if e.get("final"):
             psnr = e.get("psnr", curve)
             if psnr is not None:
-                out["final"] = psnr
+                out["final"] = float(psnr)
     return out
 
 

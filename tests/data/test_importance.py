@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import darenerf_plugin.data.importance as imp
+from darenerf_plugin.data.dataparser import DataparserOutputs
 from darenerf_plugin.data.samplers import SamplerContext
 from darenerf_plugin.data.video_cache import CameraFrames, VideoFrameSource, VideoInfo, write_npy_stream
 from darenerf_plugin.errors import ConfigError
@@ -35,10 +36,10 @@ def synthetic_source(tmp_path: Path, clips: list[np.ndarray]) -> VideoFrameSourc
     return VideoFrameSource(cams)
 
 
-class FakeData:
+class FakeData(DataparserOutputs):
     """The part of DataparserOutputs a sampler reads."""
 
-    def __init__(self, images: VideoFrameSource):
+    def __init__(self, images: VideoFrameSource):  # a sampler reads no other field
         self.images = images
 
 

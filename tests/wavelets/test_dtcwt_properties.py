@@ -25,7 +25,7 @@ from darenerf_plugin.wavelets import (
     highpass_shapes,
 )
 from darenerf_plugin.wavelets import lowlevel
-from tests.conftest import requires_cuda
+from tests.conftest import rejected, requires_cuda
 
 
 def rel(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -279,13 +279,13 @@ def test_forward_validation() -> None:
     with pytest.raises(ValueError, match=r"\(1, 1, 0, 4\)"):
         dtcwt_forward(torch.zeros(1, 1, 0, 4))
     for bad in (0, -1, True, 1.5, "2"):
-        with pytest.raises(ValueError, match="levels"):
+        with rejected("levels"):
             dtcwt_forward(torch.zeros(1, 1, 8, 8), bad)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="near_sym_a, near_sym_b, antonini, legall"):
+    with rejected("near_sym_a, near_sym_b, antonini, legall"):
         dtcwt_forward(torch.zeros(1, 1, 8, 8), biort="near_sym_c")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="qshift_a, qshift_b, qshift_c, qshift_d"):
+    with rejected("qshift_a, qshift_b, qshift_c, qshift_d"):
         dtcwt_forward(torch.zeros(1, 1, 8, 8), qshift="qshift_06")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="torch.Tensor"):
+    with rejected("torch.Tensor"):
         dtcwt_forward([[1.0]])  # type: ignore[arg-type]
 
 
@@ -293,7 +293,7 @@ def test_inverse_validation() -> None:
     low, highs = dtcwt_forward(torch.randn(1, 2, 32, 32), 2)
     with pytest.raises(ValueError, match="empty"):
         dtcwt_inverse(low, [])
-    with pytest.raises(ValueError, match=r"\(1, 2, 6, 16, 16, 2\)"):
+    with rejected(r"\(1, 2, 6, 16, 16, 2\)"):
         dtcwt_inverse(low, highs[0])  # a tensor, not a list
     with pytest.raises(ValueError, match=r"\(2, 16, 16\)"):
         dtcwt_inverse(low[0], highs)
@@ -309,7 +309,7 @@ def test_inverse_validation() -> None:
         dtcwt_inverse(low, [torch.zeros(1, 2, 6, 12, 16, 2), highs[1]])
     with pytest.raises(ValueError, match="dtype"):
         dtcwt_inverse(low, [highs[0].double(), highs[1]])
-    with pytest.raises(ValueError, match="even"):
+    with rejected("even"):
         dtcwt_inverse(torch.zeros(1, 1, 5, 4), [None])
 
 
@@ -409,7 +409,7 @@ def test_modules_have_no_state() -> None:
     fwd, inv = fwd.double(), inv.double()  # nothing to convert: filters follow the input's dtype
     assert torch.allclose(inv(*fwd(x)), x, atol=1e-12)
     assert "levels=2" in repr(fwd) and "near_sym_b" in repr(inv)
-    with pytest.raises(ValueError, match="valid names"):
+    with rejected("valid names"):
         DTCWTInverse(biort="farras")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="levels"):
         DTCWTForward(levels=0)
