@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from darenerf_plugin.cli.train import build_config
+from darenerf_plugin.launch import build_config
 
 pytest.importorskip("viser", reason="the viewer extra (viser) is not installed")
 
