@@ -19,7 +19,7 @@ class DiskSpaceError(UserError):
     """Not enough free disk for a file about to be written."""
 
 
-def human(n: float) -> str:
+def human(n: int | float) -> str:
     for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
         if abs(n) < 1024 or unit == "TiB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
