@@ -119,7 +119,10 @@ def test_view_command_serves_the_page_and_stops_on_ctrl_c(tiny_run):
     exe = Path(sys.executable).parent / "darenerf-view"
     proc = subprocess.Popen([str(exe), "--run", str(tiny_run), "--port", str(port), "--device", "cpu"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+                            env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            # a shell's background jobs (CI) inherit SIGINT ignored: give the command the default,
+                            # as a terminal does
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         line = proc.stdout.readline()  # blocks until the URL is printed (or the process ends)
         assert f"viewer: http://127.0.0.1:{port}" in line, line + (proc.stderr.read() if proc.poll() is not None else "")
