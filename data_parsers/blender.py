@@ -23,6 +23,7 @@ from darenerf_plugin.data.images import ImageFileSource
 from darenerf_plugin.data.validate import check_rigid, image_header, read_json_object
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
+from darenerf_plugin.data.frame_list import frame_entries
 from darenerf_plugin.utils.io import confined_path
 
 
@@ -76,18 +77,10 @@ class BlenderDataParser(DataParser):
         fov = _finite_number(meta["camera_angle_x"], path, "camera_angle_x")
         if not 0 < fov < math.pi:
             raise DataError(path, "camera_angle_x", f"must be in (0, pi) radians, got {fov}")
-        frames = meta.get("frames")
-        if not isinstance(frames, list) or not frames:
-            raise DataError(path, "frames", "missing or empty (expected a list of frames)")
-
         c2ws, files, fields, names, times = [], [], [], [], []
-        for i, frame in enumerate(frames):
+        entries = frame_entries(meta, path)
+        for i, frame, rel in entries:
             where = f"frames[{i}]"
-            if not isinstance(frame, dict):
-                raise DataError(path, where, "each frame must be an object")
-            rel = frame.get("file_path")
-            if not isinstance(rel, str) or not rel:
-                raise DataError(path, f"{where}.file_path", "missing or not a string")
             if not Path(rel).suffix:
                 rel = rel + ".png"
             file = confined_path(root, rel, path, f"{where}.file_path")
@@ -110,8 +103,8 @@ class BlenderDataParser(DataParser):
             files.append(file)
             fields.append(f"{path.name} {where}")
             names.append(Path(rel).name)
-        if times and len(times) != len(frames):
-            missing = next(i for i, f in enumerate(frames) if "time" not in f)
+        if times and len(times) != len(entries):
+            missing = next(i for i, f, _ in entries if "time" not in f)
             raise DataError(path, f"frames[{missing}].time", "missing while other frames have a time")
 
         w0, h0, channels = image_header(files[0], fields[0])

@@ -42,6 +42,7 @@ from darenerf_plugin.data.validate import read_json_object as _load_json
 from darenerf_plugin.data_parsers.blender import _finite_number
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
+from darenerf_plugin.data.frame_list import frame_entries
 from darenerf_plugin.utils.io import confined_path
 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h")
@@ -195,23 +196,15 @@ class NerfstudioDataParser(DataParser):
     @functools.cached_property
     def _frames(self) -> _Frames:
         root, path, meta = self.config.data, self.transforms_path, self._meta
-        frames = meta.get("frames")
-        if not isinstance(frames, list) or not frames:
-            raise DataError(path, "frames", "missing or empty (expected a list of frames)")
+        listed = frame_entries(meta, path)
         model = meta.get("camera_model", "OPENCV")
         if model not in PERSPECTIVE_MODELS + FISHEYE_MODELS:
             raise DataError(path, "camera_model", f"unsupported camera model {model!r}; supported: "
                                                   f"{', '.join(PERSPECTIVE_MODELS + FISHEYE_MODELS)}")
         fisheye = model in FISHEYE_MODELS
         entries = []
-        for i, frame in enumerate(frames):
-            where = f"frames[{i}]"
-            if not isinstance(frame, dict):
-                raise DataError(path, where, "each frame must be an object")
-            rel = frame.get("file_path")
-            if not isinstance(rel, str) or not rel:
-                raise DataError(path, f"{where}.file_path", "missing or not a string")
-            file = confined_path(root, rel, path, f"{where}.file_path")
+        for i, frame, rel in listed:
+            file = confined_path(root, rel, path, f"frames[{i}].file_path")
             entries.append((file, i, frame))
 
         has_mask = ["mask_path" in f for _, _, f in entries]

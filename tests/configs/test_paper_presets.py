@@ -109,14 +109,17 @@ def _actual(cfg) -> dict:
     }
 
 
+def _mismatches(actual: dict, expected: dict) -> dict:
+    return {k: (actual[k], v) for k, v in expected.items() if actual[k] != v}
+
+
 @pytest.mark.parametrize(("family", "method"), CASES)
 def test_paper_preset_values_follow_supplementary_e(family, method):
     cfg = registry.method(method).make_config("paper", _scene(family))
     expected = dict(EXPECTED[family][1])
     if method in ("hexplane", "tensorf"):
         expected["mask_weight"] = None  # the baselines have dense planes
-    actual = _actual(cfg)
-    wrong = {k: (actual[k], v) for k, v in expected.items() if actual[k] != v}
+    wrong = _mismatches(_actual(cfg), expected)
     assert not wrong, f"{method} paper preset on {family}: (actual, expected) {wrong}"
 
 
@@ -132,9 +135,28 @@ def test_paper_preset_planes_and_masks(family, method):
     assert planes.masks == (method == "darenerf-s")
 
 
-def test_the_expected_table_itself_is_sensitive():
-    """Guard against a comparison that cannot fail: one changed value is reported."""
+def test_a_changed_preset_value_is_reported():
+    """The comparison of the test above can fail: one changed value is exactly what it reports."""
     cfg = registry.method("hexplane").make_config("paper", _scene("dnerf"))
     cfg.model.grid = dataclasses.replace(cfg.model.grid, upsample_steps=(3000, 6000, 9001))
-    actual = _actual(cfg)
-    assert actual["upsample_steps"] != EXPECTED["dnerf"][1]["upsample_steps"]
+    expected = dict(EXPECTED["dnerf"][1], mask_weight=None)
+    assert _mismatches(_actual(cfg), expected) == {"upsample_steps": ((3000, 6000, 9001), (3000, 6000, 9000))}
+
+
+@pytest.mark.parametrize(("family", "preset", "dense", "dare"), [
+    ("dnerf", "paper", 199, 200), ("dnerf", "quick", 159, 160), ("plenoptic", "paper", 511, 512),
+    ("blender", "paper", 299, 300)])
+def test_final_plane_sizes_of_dense_and_dtcwt_planes(family, preset, dense, dare):
+    """The sizes the README gives for the even rounding of DaRe planes: the final grid of the paper preset is
+    TensoRF's N_to_reso size of the last scheduled voxel count for dense planes and that size rounded up to even for level-1 DTCWT planes (cubic
+    box)."""
+    import torch
+
+    from darenerf_plugin.models.radiance import log_schedule, voxels_to_reso
+
+    cfg = registry.method("darenerf").make_config(preset, _scene(family))
+    box = torch.tensor([[-1.5] * 3, [1.5] * 3])
+    g = cfg.model.grid  # the model's voxel schedule: log-spaced and rounded, as TensoRF's N_voxel_list
+    n = voxels_to_reso(log_schedule(g.init_voxels, g.final_voxels, len(g.upsample_steps))[-1], box)[0]
+    assert (n, cfg.model.field.planes.round_size(n)) == (dense, dare)
+    assert DensePlaneConfig().round_size(n) == dense
