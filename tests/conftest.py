@@ -11,7 +11,22 @@ import json
 import math
 import os
 import re
+import sys
 from pathlib import Path
+
+import jaxtyping
+
+# Contracts are checked: every darenerf_plugin module the suite imports goes through jaxtyping's import hook with
+# beartype, so shapes, dtypes and plain annotations are enforced at each call (what `pytest
+# --jaxtyping-packages=darenerf_plugin,beartype.beartype` does, with one setting that flag cannot pass:
+# is_pep484_tower, PEP 484's rule that an int is a valid float, which beartype leaves off by default).
+# Installed before anything imports the package; subprocess runs of the CLI are not checked.
+# (Some tests load this file again by path for its helpers: the hook is installed once per process.)
+if not getattr(jaxtyping, "_darenerf_tests_hook", False):
+    assert "darenerf_plugin" not in sys.modules, "darenerf_plugin was imported before the type-check hook"
+    jaxtyping.install_import_hook("darenerf_plugin",
+                                  "beartype.beartype(conf=beartype.BeartypeConf(is_pep484_tower=True))")
+    jaxtyping._darenerf_tests_hook = True  # type: ignore[attr-defined]
 
 import numpy as np
 import pytest

@@ -64,7 +64,7 @@ class ReportArgs:
     max_steps: int | None = None
     """Override the preset's max_steps (a variant stops at max_steps or its largest budget, first reached)."""
     seed: int = 42
-    """Seed of every variant (when --seeds is not given)."""
+    """Seed of every variant (when --seeds is not given; a single --seeds value replaces it)."""
     seeds: tuple[int, ...] = ()
     """Train every variant once per seed (e.g. --seeds 0 1 2): report.md then adds PSNR mean +- std over seeds
     and the difference to the baseline paired by seed, with its spread."""
@@ -106,8 +106,10 @@ def settings_from(args: ReportArgs, train_args: list[str]):
 
     mode = MODES[args.mode]
     budgets = mode.default_budgets if args.budgets is None else tuple(parse_duration(b) for b in args.budgets)
+    # one --seeds value is the seed of every variant (names stay unsuffixed: nothing to average over)
+    seed = args.seeds[0] if len(args.seeds) == 1 else args.seed
     return ReportSettings(budgets=budgets, steps=tuple(args.steps), preset=args.preset, max_steps=args.max_steps,
-                          seed=args.seed, device=args.device, threads=args.threads, train_args=tuple(train_args),
+                          seed=seed, device=args.device, threads=args.threads, train_args=tuple(train_args),
                           eval_images=args.eval_images, final_images=args.final_images, lpips=args.lpips,
                           max_overhead=args.max_overhead, eval_chunk=args.eval_chunk, data_format=args.format,
                           compressed=args.compressed, compressed_every=args.compressed_every,

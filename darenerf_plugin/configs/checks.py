@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Iterable, Iterator
+from collections.abc import Iterable, Iterator
+from typing import Any
 
 from darenerf_plugin.errors import ConfigError
 
@@ -57,7 +58,7 @@ def check_config(cfg: Any) -> None:
         raise ConfigError(problems[0] + (more if len(problems) > 1 else ""))
 
 
-def at_least(name: str, value: float, low: float) -> Iterator[tuple[str, str]]:
+def at_least(name: str, value: float | int, low: float | int) -> Iterator[tuple[str, str]]:
     """``(name, "must be >= low, got value")`` when ``value < low`` (helper for ``problems`` methods)."""
     if value < low:
         yield name, f"must be >= {low}, got {value}"

@@ -16,6 +16,7 @@ from torch import Tensor
 
 from darenerf_plugin.configs.base import InstantiateConfig, builds
 from darenerf_plugin.data.batch import RayBatch
+from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataparserOutputs
 from darenerf_plugin.data.images import SubsetSource
 from darenerf_plugin.data.samplers import PixelSamplerConfig, SamplerContext, UniformPixelSamplerConfig
@@ -129,9 +130,10 @@ def plan_rays(config: DataManagerConfig, train: DataparserOutputs) -> RayPlan:
 
 
 def make_rays(data: DataparserOutputs, plan: RayPlan, img: Tensor, rows: Tensor, cols: Tensor,
-              device: torch.device) -> tuple[Tensor, Tensor, Tensor | None]:
-    """Origins, directions and times of the rays through pixels (img, rows, cols) of ``data``."""
-    cams = data.cameras
+              device: torch.device, cameras: Cameras | None = None) -> tuple[Tensor, Tensor, Tensor | None]:
+    """Origins, directions and times of the rays through pixels (img, rows, cols) of ``data``'s cameras, or of
+    ``cameras`` (a render path's) in ``data``'s ray space (its NDC focal and image size)."""
+    cams = data.cameras if cameras is None else cameras
     dist = cams.distortion[img] if cams.distortion is not None else None
     fisheye = cams.fisheye[img] if cams.fisheye is not None else None
     o, d = pixel_rays(cams.c2w[img], cams.fx[img], cams.fy[img], cams.cx[img], cams.cy[img], cols, rows, dist,
@@ -301,24 +303,14 @@ class DataManager:
         o, d, t = make_rays(data, self.plan, img, rows, cols, self.device)
         return RayBatch(o, d, t, None, None if bg is None else bg.to(self.device)), gt
 
-    def rays_for_camera(self, cameras, h: int, w: int, data: DataparserOutputs) -> RayBatch:
+    def rays_for_camera(self, cameras: Cameras, h: int, w: int, data: DataparserOutputs) -> RayBatch:
         """Rays of an arbitrary camera (index 0 of ``cameras``) with the split's conventions (render paths)."""
         rows = torch.arange(h).repeat_interleave(w)
         cols = torch.arange(w).repeat(h)
         img = torch.zeros(h * w, dtype=torch.long)
-        proxy = _CameraProxy(data, cameras)
-        o, d, t = make_rays(proxy, self.plan, img, rows, cols, self.device)  # type: ignore[arg-type]
+        o, d, t = make_rays(data, self.plan, img, rows, cols, self.device, cameras=cameras)
         bg = self._background(h * w, training=False)
         return RayBatch(o, d, t, None, None if bg is None else bg.to(self.device))
-
-
-class _CameraProxy:
-    """Duck-typed stand-in for DataparserOutputs holding other cameras (for render paths)."""
-
-    def __init__(self, data: DataparserOutputs, cameras):
-        self.cameras = cameras
-        self.images = data.images
-        self.ndc_focal = data.ndc_focal
 
 
 def _subset(data: DataparserOutputs, fraction: float, seed: int) -> DataparserOutputs:

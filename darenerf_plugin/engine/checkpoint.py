@@ -22,7 +22,8 @@ import re
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import torch
 from torch import nn

@@ -10,7 +10,12 @@ from darenerf_plugin.engine.train_config import OptimizerConfig
 
 def build_optimizer(config: OptimizerConfig, groups: dict[str, list[nn.Parameter]]) -> torch.optim.Adam:
     """Adam over the model's parameter groups; unknown group names are an error naming the known ones."""
-    lrs = {"grid": config.lr_grid, "net": config.lr_net}
+    lrs = {"grid": config.lr_grid, "grid_lowpass": config.lr_grid * config.lowpass_lr_scale, "net": config.lr_net}
+    groups = dict(groups)
+    if config.lowpass_lr_scale == 1.0:
+        # one grid group, lowpass first: the parameter order (and so a checkpoint's optimiser state) of the planes
+        # as registered, unchanged by the split
+        groups["grid"] = list(groups.pop("grid_lowpass", [])) + list(groups.get("grid", []))
     unknown = set(groups) - set(lrs)
     if unknown:
         raise ValueError(f"model returned parameter groups {sorted(unknown)}; known groups: {sorted(lrs)}")

@@ -17,6 +17,8 @@ from typing import Literal
 import numpy as np
 import torch
 
+from darenerf_plugin.utils.io import atomic_write
+
 OutputName = Literal["rgb", "depth", "accumulation"]
 DepthFormat = Literal["npy", "png16"]
 
@@ -57,15 +59,16 @@ def grey(values: np.ndarray) -> np.ndarray:
 def save_raw_depth(path_stem: Path, depth: np.ndarray, fmt: DepthFormat, png_scale: float) -> Path:
     """Raw depth: float32 ``.npy``, or 16-bit PNG holding round(depth * png_scale) (clipped to 65535; 1000 per
     unit is the TUM RGB-D convention for metres)."""
-    path_stem.parent.mkdir(parents=True, exist_ok=True)
+    # written like the colour PNGs: a render interrupted mid-file leaves the previous file or none, never a torn one
     if fmt == "npy":
         out = path_stem.with_suffix(".npy")
-        np.save(out, depth.astype(np.float32))
+        atomic_write(out, lambda fh: np.save(fh, depth.astype(np.float32)))
         return out
     import imageio.v3 as iio
 
     out = path_stem.with_suffix(".png")
-    iio.imwrite(out, np.clip(np.round(depth * png_scale), 0, 65535).astype(np.uint16))
+    png = np.clip(np.round(depth * png_scale), 0, 65535).astype(np.uint16)
+    atomic_write(out, lambda fh: iio.imwrite(fh, png, extension=".png"))
     return out
 
 

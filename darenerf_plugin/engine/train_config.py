@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Iterator, Literal
+from collections.abc import Iterator
+from typing import Literal
 
 import tyro
 
@@ -17,12 +18,18 @@ from darenerf_plugin.models.radiance import RadianceModelConfig
 
 @dataclasses.dataclass
 class OptimizerConfig:
-    """Adam with two parameter groups and exponential learning-rate decay (TensoRF / HexPlane)."""
+    """Adam over the planes (grid, with its wavelet lowpass as a group of its own) and the networks, with
+    exponential learning-rate decay (TensoRF / HexPlane)."""
 
     lr_grid: float = 0.02
     """Learning rate of the planes, coefficients and masks (supplementary E: 0.02)."""
     lr_net: float = 1e-3
     """Learning rate of V^RF, the density basis and the colour MLP (supplementary E: 0.001)."""
+    lowpass_lr_scale: float = 1.0
+    """Multiplier on lr_grid for wavelet lowpass coefficients (DaReNeRF; planes without them ignore it). The
+    level-1 lowpass is a full-size map seen through the 2-D synthesis lowpass filter, whose DC gain is 2, so at
+    the same rate Adam moves a decoded plane's low frequencies about twice as far per step as it moves dense
+    texels (BENCHMARKS.md, plane-fit ablation); 0.5 gives them the dense plane's step. 1 = the paper."""
     betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas (supplementary E: 0.9, 0.99)."""
     eps: float = 1e-8
@@ -39,6 +46,7 @@ class OptimizerConfig:
         """Values that cannot train (checked at start by :func:`~darenerf_plugin.configs.checks.check_config`)."""
         yield from at_least("lr_grid", self.lr_grid, 0.0)
         yield from at_least("lr_net", self.lr_net, 0.0)
+        yield from at_least("lowpass_lr_scale", self.lowpass_lr_scale, 0.0)
         if not all(0.0 <= b < 1.0 for b in self.betas):
             yield "betas", f"must both be in [0, 1), got {self.betas}"
         if not self.eps > 0:

@@ -77,7 +77,7 @@ class Model(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
-        """Parameters per optimiser group (``"grid"``, ``"net"``)."""
+        """Parameters per optimiser group (``"grid"``, ``"grid_lowpass"``, ``"net"``)."""
 
     def before_step(self, step: int) -> list[str]:
         """Run the schedule events due at ``step`` (before its forward pass). Returns what happened, e.g.

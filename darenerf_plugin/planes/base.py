@@ -99,6 +99,11 @@ class PlaneParam(nn.Module, abc.ABC):
             self._cache_key = key
         return self._cache
 
+    def lowpass_parameters(self) -> list[nn.Parameter]:
+        """Parameters that hold wavelet lowpass coefficients (the optimiser's ``grid_lowpass`` group, see
+        ``--optim.lowpass-lr-scale``); none for parameterisations without a lowpass."""
+        return []
+
     def losses(self) -> dict[str, Tensor]:
         """Weighted losses of the parameterisation itself (e.g. the mask loss), summed into the total."""
         return {}

@@ -22,7 +22,7 @@ everything downstream (sampling, fusion, TV) is HexPlane's / TensoRF's on the de
 from __future__ import annotations
 
 import dataclasses
-from typing import Iterator
+from collections.abc import Iterator
 
 import torch
 from torch import Tensor, nn
@@ -141,6 +141,9 @@ class DarePlanes(PlaneParam):
         if self.highpass_mask is not None:
             out += [m for ms in self.highpass_mask for m in ms]
         return out
+
+    def lowpass_parameters(self) -> list[nn.Parameter]:
+        return list(self.lowpass)
 
     def losses(self) -> dict[str, Tensor]:
         if not self.config.masks:

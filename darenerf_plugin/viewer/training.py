@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import time
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 from darenerf_plugin.viewer.scheduler import DutyCycle, duty_share_for
 from darenerf_plugin.viewer.server import Viewer, ViewerConfig

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ import torch
 
 from darenerf_plugin.data import poses as P
 from darenerf_plugin.engine import camera_paths as cp
-from darenerf_plugin.engine.outputs import depth_range, expected_depth, turbo
+from darenerf_plugin.engine.outputs import depth_range, expected_depth, save_raw_depth, turbo
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.kernels.rays import ndc_rays
 
@@ -129,6 +130,29 @@ def test_expected_depth_and_ndc_depth():
     z_ndc = 1.0 + 2.0 / float(point[0, 2])  # the point's NDC z (NeRF App. C, near plane 1)
     t = (z_ndc - float(on[0, 2])) / float(dn[0, 2])
     assert float(expected_depth(torch.tensor([t]), torch.tensor([1.0]), ndc=True)) == pytest.approx(depth, rel=1e-4)
+
+
+def test_raw_depth_round_trips_and_an_interrupted_write_keeps_the_old_file(tmp_path, monkeypatch):
+    import imageio.v3 as iio
+
+    depth = np.array([[0.5, 1.25], [70.0, 0.0]], dtype=np.float32)
+    out = save_raw_depth(tmp_path / "d" / "r_000", depth, "npy", 1000.0)
+    np.testing.assert_array_equal(np.load(out), depth)
+    png = save_raw_depth(tmp_path / "d" / "r_000", depth, "png16", 1000.0)
+    read = iio.imread(png)
+    assert read.dtype == np.uint16 and read.tolist() == [[500, 1250], [65535, 0]]  # 70 m clips at 65.535
+    # a write that fails midway (disk full, kill) leaves the earlier file whole and no temporary beside it
+    def torn(file, arr):
+        fh = open(file, "wb") if isinstance(file, (str, Path)) else file
+        fh.write(b"\x93NUMPY torn")
+        fh.flush()
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "save", torn)
+    with pytest.raises(Exception):
+        save_raw_depth(tmp_path / "d" / "r_000", depth * 2, "npy", 1000.0)
+    np.testing.assert_array_equal(np.load(out), depth)
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["r_000.npy", "r_000.png"]
 
 
 def test_turbo_range_and_endpoints():

@@ -46,3 +46,40 @@ def test_learning_rate_reset_on_upsampling_follows_the_baseline(method, kind, st
         assert lr["net"] == pytest.approx(1e-3 * factor, rel=1e-9), (s, lr)
     # the upsampling step itself: back to the initial rate only with the reset
     assert (lrs[UPSAMPLE]["grid"] == pytest.approx(0.02)) == resets
+
+
+@pytest.mark.parametrize("kind", ["static", "dynamic"])
+def test_lowpass_learning_rate_scale(kind, static_scene, dynamic_scene, tmp_path):
+    """--optim.lowpass-lr-scale: the DTCWT lowpass coefficients train at lr_grid x scale (Adam's first step moves
+    each by exactly its rate), the highpass and dense lines at lr_grid; scale 1 keeps one grid group in the
+    planes' registration order, so checkpoints written before the split still resume."""
+    import torch
+
+    from darenerf_plugin.engine.optim import build_optimizer
+
+    scene = static_scene if kind == "static" else dynamic_scene
+    cfg = build_config("darenerf", ["--data", str(scene), "--optim.lowpass-lr-scale", "0.25"])
+    cfg.output_dir = tmp_path / "run"
+    cfg.max_steps, cfg.datamanager.batch_size, cfg.log_every, cfg.checkpoint_every = 1, 64, 1, 10**6
+    cfg.optim.lr_grid = 0.02
+    trainer = Trainer(cfg, quiet=True)
+    field = trainer.model.field
+    rates = {g["name"]: g["lr"] for g in trainer.optimizer.param_groups}
+    assert rates["grid_lowpass"] == pytest.approx(0.005) and rates["grid"] == pytest.approx(0.02)
+    low = list(field.planes.lowpass)
+    high = [h for hs in field.planes.highpass for h in hs]
+    before_low, before_high = [p.detach().clone() for p in low], [p.detach().clone() for p in high]
+    trainer.train()
+    eps = cfg.optim.eps
+    for rate, ps, before in ((0.005, low, before_low), (0.02, high, before_high)):
+        # Adam's first step: -lr g / (|g| + eps) per coefficient (bias corrections cancel)
+        step = torch.cat([(p.detach() - b).reshape(-1) for p, b in zip(ps, before)])
+        g = torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1) for p in ps])
+        expected = -rate * g / (g.abs() + eps)
+        assert float(expected.abs().max()) > 0.5 * rate
+        torch.testing.assert_close(step, expected, atol=1e-6 * rate + 1e-7, rtol=1e-4)
+    cfg.optim.lowpass_lr_scale = 1.0
+    groups = build_optimizer(cfg.optim, trainer.model.param_groups()).param_groups
+    assert [g["name"] for g in groups] == ["grid", "net"]
+    registered = list(field.planes.parameters()) + (list(field.lines.parameters()) if field.lines is not None else [])
+    assert [id(p) for p in groups[0]["params"]] == [id(p) for p in registered]

@@ -23,6 +23,14 @@ def test_with_seeds_expands_each_variant_once_per_seed():
         with_seeds(vs, (1, 1))
 
 
+def test_one_seed_is_the_seed_of_every_variant():
+    from darenerf_plugin.cli.report import ReportArgs, settings_from
+
+    assert settings_from(ReportArgs(seeds=(7,)), []).seed == 7
+    assert settings_from(ReportArgs(seed=5), []).seed == 5
+    assert settings_from(ReportArgs(seed=5, seeds=(0, 1)), []).seed == 5  # each variant then sets its own
+
+
 def test_names_split_and_pair_with_the_baseline():
     assert split_name("darenerf 50% seed=3") == ("darenerf 50%", 3)
     assert split_name("darenerf") == ("darenerf", None)

@@ -11,6 +11,8 @@ import torch
 from torch import nn
 
 from darenerf_plugin.data.batch import RayBatch
+from darenerf_plugin.data.datamanager import DataManager
+from darenerf_plugin.models.base import Model
 from darenerf_plugin.viewer.render_job import ViewRequest, colorize, image_size
 from darenerf_plugin.viewer.scheduler import DutyCycle, ProgressiveConfig, RenderSpeed, ViewRenderer
 
@@ -19,8 +21,13 @@ class _Data:
     dynamic = True
 
 
-class _DataManager:
+class _DataManager(DataManager):
+    """Subclasses the real one (the viewer's annotations are checked by the suite's type-check hook)."""
+
     train = _Data()
+
+    def __init__(self):  # no config, no data: only rays_for_camera is used
+        pass
 
     def rays_for_camera(self, cams, h, w, data):
         n = h * w
@@ -29,11 +36,11 @@ class _DataManager:
         return RayBatch(o, d, cams.times.expand(n).clone() if cams.times is not None else None)
 
 
-class _Model(nn.Module):
+class _Model(Model):
     """rgb = (time, origin x, ray index fraction); records the size of every chunk it renders."""
 
     def __init__(self):
-        super().__init__()
+        nn.Module.__init__(self)  # no config / context: only the rendering entry points are used
         self.chunks: list[int] = []
         self.prepared = 0
 
@@ -48,6 +55,12 @@ class _Model(nn.Module):
         t = batch.times if batch.times is not None else torch.zeros(n)
         rgb = torch.stack([t, batch.origins[:, 0].clamp(0, 1), batch.dirs[:, 0]], -1)
         return {"rgb": rgb, "accumulation": torch.ones(n), "depth": batch.dirs[:, 0] + 1}
+
+    def param_groups(self):
+        return {}
+
+    def losses(self, outputs, batch, lr_scale):
+        return {}
 
 
 def _req(x: float = 0.0, t: float = 0.0, aspect: float = 2.0) -> ViewRequest:
