@@ -133,3 +133,29 @@ def test_shelf_reconstructs_like_its_true_cameras(shared_data, tmp_path):
     out = main(Images(data=root / "images", output=tmp_path / "shelf", threads=2))
     n, err = centre_error(out / "sparse" / "0", truth)
     assert n >= 0.9 * len(truth) and err < 0.02, (n, err)
+    # and it trains: a short TensoRF run on the processed capture (our SfM, undistorted) reaches the PSNR of the
+    # same run on the shared dataset (read through its own COLMAP model), on the same held-out views
+    psnr = {name: short_training_psnr(data, tmp_path / f"run-{name}") for name, data in (("processed", out),
+                                                                                          ("shared", root))}
+    assert psnr["processed"] > SHELF_PSNR and psnr["processed"] > psnr["shared"] - 1.0, psnr
+
+
+SHELF_PSNR = 19.0
+"""Test PSNR that a 150-step TensoRF run (48^3 grid) on the processed shelf stays above (measured: README)."""
+
+
+def short_training_psnr(data: Path, out: Path) -> float:
+    from darenerf_plugin.engine.trainer import Trainer
+    from darenerf_plugin.launch import build_config
+
+    cfg = build_config("tensorf", ["--data", str(data), "--format", "llff", "--preset", "quick", "--max-steps", "150",
+                                   "--dataparser.downscale", "2", "--datamanager.batch-size", "1024",
+                                   "--model.grid.init-voxels", str(32**3), "--model.grid.final-voxels", str(48**3),
+                                   "--model.grid.upsample-steps", "75", "--model.occupancy.update-steps", "100",
+                                   "--eval-every", "0", "--threads", "2"])
+    cfg.output_dir = out
+    trainer = Trainer(cfg, quiet=True)
+    trainer.train()
+    value = trainer.evaluate_psnr()
+    assert value is not None
+    return value

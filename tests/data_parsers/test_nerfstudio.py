@@ -200,10 +200,18 @@ def test_not_json(ns_scene):
         parse(ns_scene)
 
 
-def test_trains_to_the_psnr_of_the_blender_form(static_scene, ns_scene, tmp_path):
-    """Equal steps, equal world: the two forms reach the same test PSNR (within 0.2 dB)."""
+@pytest.mark.parametrize("scene", ["generated", "shared toys"])
+def test_trains_to_the_psnr_of_the_blender_form(scene, request, tmp_path, nerfstudio_form):
+    """Equal steps, equal world: the two forms reach the same test PSNR (within 0.2 dB), on a generated scene and
+    on the shared NeRF-synthetic toys (rendered by Blender, RGBA)."""
     from darenerf_plugin.launch import build_config
     from darenerf_plugin.engine.trainer import Trainer
+
+    if scene == "generated":
+        static_scene = request.getfixturevalue("static_scene")
+    else:
+        static_scene = request.getfixturevalue("shared_data") / "blender_static" / "toys"
+    ns_scene = nerfstudio_form(static_scene, tmp_path / "ns")
 
     flags = ["--max-steps", "40", "--datamanager.batch-size", "256", "--model.grid.init-voxels", str(24**3),
              "--model.grid.final-voxels", str(32**3), "--model.grid.upsample-steps", "20",
@@ -216,5 +224,5 @@ def test_trains_to_the_psnr_of_the_blender_form(static_scene, ns_scene, tmp_path
         cfg.output_dir = tmp_path / name
         trainer = Trainer(cfg, quiet=True)
         trainer.train()
-        psnr[name] = trainer.evaluate_psnr()
+        psnr[name] = trainer.evaluate_psnr(4)  # the same 4 evenly spaced test views for both forms
     assert psnr["blender"] > 12 and abs(psnr["blender"] - psnr["nerfstudio"]) < 0.2, psnr
