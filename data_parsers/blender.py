@@ -20,7 +20,7 @@ from darenerf_plugin.configs.base import builds
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
-from darenerf_plugin.data.validate import check_rigid, image_header, read_json_object
+from darenerf_plugin.data.validate import check_rigid, common_image_header, read_json_object
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.data.frame_list import frame_entries
@@ -107,13 +107,7 @@ class BlenderDataParser(DataParser):
             missing = next(i for i, f, _ in entries if "time" not in f)
             raise DataError(path, f"frames[{missing}].time", "missing while other frames have a time")
 
-        w0, h0, channels = image_header(files[0], fields[0])
-        for file, field in zip(files[1:], fields[1:]):
-            w, h, c = image_header(file, field)
-            if (w, h) != (w0, h0):
-                raise DataError(file, field, f"image is {w}x{h} but {files[0].name} is {w0}x{h0}")
-            if (c == 4) != (channels == 4):
-                raise DataError(file, field, f"image has {c} channels but {files[0].name} has {channels}")
+        w0, h0, channels = common_image_header(files, fields)
         f = self.config.downscale
         note = None
         if f == 0:  # the family's protocol resolution

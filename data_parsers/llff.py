@@ -35,7 +35,7 @@ from darenerf_plugin.data import poses as P
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
-from darenerf_plugin.data.validate import image_header
+from darenerf_plugin.data.validate import common_image_header, image_header
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.utils.io import confined_path, list_confined
@@ -170,13 +170,7 @@ class LLFFDataParser(DataParser):
         else:
             files, c2w, intr, dist, bounds, meta = self._from_poses_bounds(folder)
         fields = [f"{folder.name}/{f.name}" for f in files]
-        w0, h0, channels = image_header(files[0], fields[0])
-        for f, field in zip(files[1:], fields[1:]):
-            w, h, c = image_header(f, field)
-            if (w, h) != (w0, h0):
-                raise DataError(f, field, f"image is {w}x{h} but {files[0].name} is {w0}x{h0}")
-            if (c == 4) != (channels == 4):
-                raise DataError(f, field, f"image has {c} channels but {files[0].name} has {channels}")
+        w0, h0, channels = common_image_header(files, fields)
         hw = (h0 // resize, w0 // resize)
         if min(hw) < 1:
             raise DataError(files[0], "downscale", f"factor {resize} leaves no pixels of a {w0}x{h0} image")

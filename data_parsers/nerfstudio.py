@@ -37,7 +37,7 @@ from darenerf_plugin.data import orient
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
-from darenerf_plugin.data.validate import check_rigid, image_header
+from darenerf_plugin.data.validate import check_rigid, common_image_header
 from darenerf_plugin.data.validate import read_json_object as _load_json
 from darenerf_plugin.data_parsers.blender import _finite_number
 from darenerf_plugin.errors import DataError
@@ -273,13 +273,7 @@ class NerfstudioDataParser(DataParser):
             if masks and all((root / f"masks_{d}" / m.name).is_file() for m in masks):
                 masks = [root / f"masks_{d}" / m.name for m in masks]
             resize = 1
-        wi, hi, channels = image_header(files[0], fields[0])
-        for f, field in zip(files[1:], fields[1:]):
-            w, h, c = image_header(f, field)
-            if (w, h) != (wi, hi):
-                raise DataError(f, field, f"image is {w}x{h} but {files[0].name} is {wi}x{hi}")
-            if (c == 4) != (channels == 4):
-                raise DataError(f, field, f"image has {c} channels but {files[0].name} has {channels}")
+        wi, hi, channels = common_image_header(files, fields)
         hw = (hi // resize, wi // resize)
         if min(hw) < 1:
             raise DataError(files[0], "downscale", f"factor {d} leaves no pixels of a {wi}x{hi} image")

@@ -36,6 +36,19 @@ def image_header(path: Path, field: str) -> tuple[int, int, int]:
     return layout.width, layout.height, layout.channels
 
 
+def common_image_header(files: list[Path], fields: list[str]) -> tuple[int, int, int]:
+    """(width, height, channels) shared by every image of a split: one that differs in size, or in having alpha,
+    is a DataError naming it and the first image (every format's images are batched at one size)."""
+    w0, h0, channels = image_header(files[0], fields[0])
+    for file, field in zip(files[1:], fields[1:]):
+        w, h, c = image_header(file, field)
+        if (w, h) != (w0, h0):
+            raise DataError(file, field, f"image is {w}x{h} but {files[0].name} is {w0}x{h0}")
+        if (c == 4) != (channels == 4):
+            raise DataError(file, field, f"image has {c} channels but {files[0].name} has {channels}")
+    return w0, h0, channels
+
+
 def read_json_object(path: Path) -> dict:
     """A dataset's JSON file whose top level is an object (bad encoding, syntax or nesting: a DataError)."""
     import json
