@@ -252,8 +252,9 @@ class ViewRenderer:
 
 
 def duty_share_for(max_slowdown: float) -> float:
-    """The render share that keeps the stretch of a training step under ``max_slowdown``: 40 % of it. Rendering
-    costs training more than its own time: the steps after a render run slower (caches, allocator; measured in
-    BENCHMARKS.md, "The viewer beside training": render time 5-9 % of training time stretched steps by 14-18 % on a
-    loaded 2-core CPU), so the render time itself gets well under half the allowance."""
+    """The render share that keeps the stretch of a training step under ``max_slowdown``: 40 % of it. The viewer's
+    hook costs more wall time than its chunks' render time (the planes prepared again after each step, JPEG
+    encoding of finished images, the viser messages): measured in BENCHMARKS.md, "The viewer beside training", a
+    4 % share gave a hook of 17-23 ms per ~500 ms step (render time 1.4-2.0 %) and steps stretched by 3-6 %, so
+    the render time gets well under half the allowance."""
     return max(0.0, min(0.4 * max_slowdown, 0.9))
