@@ -2,7 +2,10 @@
 
 A checkpoint is ``{"format", "step", "model", "optimizer", "rng", "trainer"}`` written with ``torch.save`` to a
 temporary file that is flushed, fsync'ed and renamed (so a kill at any moment leaves the previous checkpoint
-intact), and loaded with ``torch.load(weights_only=True)`` (no pickle code execution). The model's parameters may
+intact), and loaded with ``torch.load(weights_only=True)`` (no pickle code execution). The optimiser state (Adam's
+two moments: twice the model's size) is what ``--resume`` continues with, so only the newest ``keep_optimizer``
+checkpoints keep it; an older one is rewritten (atomically) without it when it ages out, and holds
+``"optimizer": None``: resuming from it (when every newer one is unreadable) restarts the moments, and says so. The model's parameters may
 have grown by coarse-to-fine upsampling since it was built; :func:`load_model_state` resizes them to the stored
 shapes before loading, instead of replaying the schedule.
 
@@ -59,8 +62,9 @@ def latest_checkpoint(run: Path) -> Path | None:
     return ckpts[-1] if ckpts else None
 
 
-def save_checkpoint(run: Path, step: int, payload: dict[str, Any], keep: int) -> Path:
-    """Atomically write ``step-<step>.pt`` and delete all but the newest ``keep`` checkpoints."""
+def save_checkpoint(run: Path, step: int, payload: dict[str, Any], keep: int, keep_optimizer: int | None = None) -> Path:
+    """Atomically write ``step-<step>.pt``, delete all but the newest ``keep`` checkpoints, and drop the optimiser
+    state from all but the newest ``keep_optimizer`` (None: from none)."""
     from darenerf_plugin.utils.diskspace import require_free
 
     path = checkpoint_dir(run) / f"step-{step:09d}.pt"
@@ -69,9 +73,31 @@ def save_checkpoint(run: Path, step: int, payload: dict[str, Any], keep: int) ->
     require_free(path, _tensor_bytes(data), f"checkpoint {path.name}",
                  "free space (the older checkpoints are kept intact) and continue with --resume")
     atomic_write(path, lambda fh: torch.save(data, fh))
-    for old in list_checkpoints(run)[:-max(keep, 1)]:
+    kept = list_checkpoints(run)
+    for old in kept[:-max(keep, 1)]:
         old.unlink(missing_ok=True)
+    if keep_optimizer is not None:
+        for old in kept[-max(keep, 1):][:-max(keep_optimizer, 1)]:
+            drop_optimizer_state(old)
     return path
+
+
+def drop_optimizer_state(path: Path) -> bool:
+    """Rewrite checkpoint ``path`` atomically with ``"optimizer": None`` (True when it held a state to drop). A
+    checkpoint that cannot be read is left as it is (:func:`newest_readable` deals with it)."""
+    from darenerf_plugin.utils.diskspace import require_free
+
+    try:
+        data = load_checkpoint(path)
+    except CheckpointError:
+        return False
+    if data["optimizer"] is None:
+        return False
+    data["optimizer"] = None
+    require_free(path, _tensor_bytes(data), f"checkpoint {path.name} without its optimiser state",
+                 "free space and continue with --resume")
+    atomic_write(path, lambda fh: torch.save(data, fh))
+    return True
 
 
 def _tensor_bytes(obj: Any) -> int:
@@ -113,6 +139,8 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
     for key, kind in (("step", int), ("model", dict), ("optimizer", dict), ("rng", dict), ("trainer", dict)):
         if key not in data:
             raise CheckpointError(path, key, "missing")
+        if key == "optimizer" and data[key] is None:  # an older checkpoint: the model only (see the module doc)
+            continue
         if not isinstance(data[key], kind) or (kind is int and isinstance(data[key], bool)):
             raise CheckpointError(path, key, f"expected {kind.__name__}, got {type(data[key]).__name__}")
     if data["step"] < 0:

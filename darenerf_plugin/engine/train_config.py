@@ -85,6 +85,10 @@ class TrainConfig:
     """Write a checkpoint every N steps (and always at the end and on SIGINT / SIGTERM)."""
     keep_checkpoints: int = 3
     """How many of the latest checkpoints to keep."""
+    keep_optimizer_states: int = 1
+    """How many of the latest checkpoints keep the optimiser state (Adam's moments, twice the model's size), which
+    --resume continues with; the older ones are rewritten with the model and the run state only. A resume that
+    has to fall back to one of those (every newer one unreadable) restarts the moments, and events.log says so."""
     resume: bool = False
     """Continue the run in --output-dir from its latest checkpoint."""
     log_every: int = 50
@@ -128,7 +132,7 @@ class TrainConfig:
 
     def problems(self) -> Iterator[tuple[str, str]]:
         """Run settings that cannot work (a zero --log-every or --eval-chunk would fail only after training)."""
-        for name in ("max_steps", "checkpoint_every", "keep_checkpoints", "log_every", "eval_chunk",
+        for name in ("max_steps", "checkpoint_every", "keep_checkpoints", "keep_optimizer_states", "log_every", "eval_chunk",
                      "max_nonfinite_steps"):
             yield from at_least(name, getattr(self, name), 1)
         for name in ("eval_every", "eval_images", "threads"):

@@ -147,7 +147,7 @@ class Trainer:
                                    f"not saved; last good checkpoint: {last}")
         t0 = time.perf_counter()
         self.last_checkpoint = ckpt.save_checkpoint(self.run_dir, self.step, self._payload(),
-                                                    self.config.keep_checkpoints)
+                                                    self.config.keep_checkpoints, self.config.keep_optimizer_states)
         self.logger.event(self.step, f"checkpoint {self.last_checkpoint.name} ({time.perf_counter() - t0:.2f} s)")
         return self.last_checkpoint
 
@@ -177,7 +177,12 @@ class Trainer:
         ckpt.load_model_state(self.model, data["model"], source=path)
         self.model.to(self.device)
         self.optimizer = build_optimizer(self.config.optim, self.model.param_groups())
-        self.optimizer.load_state_dict(data["optimizer"])
+        if data["optimizer"] is not None:
+            self.optimizer.load_state_dict(data["optimizer"])
+        else:  # an older checkpoint (--keep-optimizer-states): the schedule's learning rate, fresh moments
+            self.logger.event(int(data["step"]), f"{path.name} holds no optimiser state (only the newest "
+                                                 f"{self.config.keep_optimizer_states} keep it): Adam's moments "
+                                                 f"restart from zero")
         torch.set_rng_state(data["rng"]["torch"].cpu())
         # under torchrun the data and jitter streams are seeded per rank and step (distributed.stream_seed)
         self.datamanager.generator.set_state(data["rng"]["data"].cpu())

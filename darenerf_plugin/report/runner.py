@@ -67,8 +67,8 @@ from darenerf_plugin.utils.io import atomic_write_text
 ENTRY_FILE = "report_entry.json"
 ENTRY_FORMAT = "darenerf-report-entry/1"
 # config fields that do not change what a run computes (left out of the resume fingerprint)
-_FREE_FIELDS = {"output_dir", "resume", "log_every", "checkpoint_every", "keep_checkpoints", "eval_every",
-                "eval_images", "eval_chunk"}
+_FREE_FIELDS = {"output_dir", "resume", "log_every", "checkpoint_every", "keep_checkpoints", "keep_optimizer_states",
+                "eval_every", "eval_images", "eval_chunk"}
 
 
 @dataclasses.dataclass(frozen=True)
