@@ -62,7 +62,7 @@ from torch import Tensor
 from darenerf_plugin.configs.base import builds
 from darenerf_plugin.data.dataparser import DataparserOutputs
 from darenerf_plugin.data.samplers import PixelSampler, PixelSamplerConfig, SamplerContext
-from darenerf_plugin.data.video_cache import CameraFrames, VideoFrameSource, derived_cache
+from darenerf_plugin.data.video_cache import CameraFrames, VideoFrameSource, derived_cache, derived_path, open_npy
 from darenerf_plugin.errors import ConfigError
 
 CUM_DTYPE = np.float32
@@ -273,6 +273,31 @@ def _minutes(seconds: float) -> str:
     return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.1f} min"
 
 
+def _require_room(cams: list[CameraFrames], kind: str, params: dict, block: int) -> None:
+    """Size the disk for the weight tables of every camera not cached yet, before the first is computed."""
+    from darenerf_plugin.utils.diskspace import require_free
+
+    key = dict(params, block=block)
+    todo = [cam for cam in cams if open_npy(derived_path(cam, kind, key, _table_shape(cam, block), CUM_DTYPE),
+                                            _table_shape(cam, block), CUM_DTYPE) is None]
+    if not todo:
+        return
+    need = 0
+    for cam in todo:
+        t, bh, bw = _table_shape(cam, block)
+        need += t * bh * bw * np.dtype(CUM_DTYPE).itemsize + t * bh * 8  # the table and its row totals
+        if kind == "isg":
+            need += cam.hw[0] * cam.hw[1] * 3  # the median image
+    require_free(todo[0].path.parent.parent / "derived", need,
+                 f"the {kind.upper()} weights of {len(todo)} camera(s)",
+                 "free space, or put the caches on another disk (--dataparser.cache-root DIR)")
+
+
+def _table_shape(cam: CameraFrames, block: int) -> tuple[int, int, int]:
+    h, w = cam.hw
+    return cam.count, -(-h // block), -(-w // block)
+
+
 def build_table(cams: list[CameraFrames], kind: Literal["isg", "ist"], params: dict, block: int,
                 budget: int, progress: WeightProgress | None = None) -> WeightTable:
     """Compute (or load from the cache) one kind of weights for every camera, one camera at a time.
@@ -281,6 +306,7 @@ def build_table(cams: list[CameraFrames], kind: Literal["isg", "ist"], params: d
     touches are unmapped again (resident memory follows one camera, not the dataset); the row totals are kept
     from the chunks as they are written, not read back.
     """
+    _require_room(cams, kind, params, block)
     cums, rows = [], []
     for cam in cams:
         frames = np.load(cam.ensure(), mmap_mode="r")

@@ -323,13 +323,31 @@ class VideoFrameSource(ImageSource):
         return out
 
     def load_all(self) -> None:
-        """Decode every camera into the cache now (one camera at a time), so a bad video fails before training."""
+        """Decode every camera into the cache now (one camera at a time), so a bad video fails before training.
+
+        The disk is sized for all the cameras still to be cached before the first is decoded: a disk that holds
+        five of twenty is refused at once, not after an hour of decoding."""
+        from darenerf_plugin.utils.diskspace import require_free
+
+        todo = [cam for cam in self.cameras if not cam.is_cached()]
+        if todo:
+            need = sum(int(np.prod(cam.shape)) for cam in todo)  # uint8
+            t, h, w, _ = todo[0].shape
+            require_free(todo[0].path, need, f"the frame caches of {len(todo)} camera(s) ({t}x{h}x{w}x3 uint8 each)",
+                         "free space, or put the caches on another disk (--dataparser.cache-root DIR)")
         for cam in self.cameras:
             cam.ensure()
 
     def arrays(self) -> list[np.memmap]:
         """Each camera's frames (T, H, W, 3) uint8, memory-mapped."""
         return [c.array() for c in self.cameras]
+
+
+def derived_path(frames: CameraFrames, kind: str, params: dict, shape: tuple[int, ...], dtype: DTypeLike) -> Path:
+    """Where :func:`derived_cache` keeps that array: keyed by the frame cache's key, ``kind`` and ``params``."""
+    key = content_key({"frames": frames.key, "kind": kind, "params": params, "shape": list(shape),
+                       "dtype": np.dtype(dtype).str})
+    return frames.path.parent.parent / "derived" / f"{frames.info.name}-{kind}-{key}.npy"
 
 
 def derived_cache(frames: CameraFrames, kind: str, params: dict, shape: tuple[int, ...], dtype: DTypeLike,
@@ -339,9 +357,7 @@ def derived_cache(frames: CameraFrames, kind: str, params: dict, shape: tuple[in
     Its key extends the frame cache's key with ``kind`` and ``params``; ``compute`` yields the array in leading-axis
     chunks and runs only when no complete file exists.
     """
-    key = content_key({"frames": frames.key, "kind": kind, "params": params, "shape": list(shape),
-                       "dtype": np.dtype(dtype).str})
-    path = frames.path.parent.parent / "derived" / f"{frames.info.name}-{kind}-{key}.npy"
+    path = derived_path(frames, kind, params, shape, dtype)
     arr = open_npy(path, shape, dtype)
     if arr is None:
         with cache_errors(path):

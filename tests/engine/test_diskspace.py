@@ -59,3 +59,50 @@ def test_preset_reason_is_recorded(static_scene, tmp_path):
     assert cfg.preset == "quick" and cfg.preset_why == "no --preset: quick on CPU (paper on a GPU)"
     cfg = build_config("tensorf", ["--data", str(static_scene), "--preset", "paper"])
     assert cfg.preset == "paper" and cfg.preset_why == "named with --preset"
+
+
+def test_frame_caches_sized_for_every_camera_before_the_first_decode(tmp_path, monkeypatch):
+    from darenerf_plugin.data.video_cache import CameraFrames, VideoFrameSource, VideoInfo
+
+    cams = []
+    for i in range(4):
+        src = tmp_path / f"cam{i:02d}.mp4"
+        src.write_bytes(b"not decoded: the size check comes first")
+        cams.append(CameraFrames(VideoInfo(src, 300, 1352, 1014), 0, 300, 1, tmp_path / "cache"))
+    one = 300 * 1014 * 1352 * 3
+    _disk_of(monkeypatch, (64 << 20) + 2 * one)  # room for two of the four
+    decoded = []
+    monkeypatch.setattr(CameraFrames, "ensure", lambda self: decoded.append(self))
+    with pytest.raises(DiskSpaceError, match=r"the frame caches of 4 camera\(s\) \(300x1014x1352x3 uint8 each\) "
+                                             r"needs 4.6 GiB but the disk holds only 2.4 GiB free; "
+                                             r".*--dataparser.cache-root"):
+        VideoFrameSource(cams).load_all()
+    assert decoded == []  # refused before any camera was decoded
+    _disk_of(monkeypatch, (64 << 20) + 4 * one)
+    VideoFrameSource(cams).load_all()
+    assert decoded == cams
+
+
+def test_weight_tables_sized_for_every_camera_before_the_first(tmp_path, monkeypatch):
+    import darenerf_plugin.data.importance as imp
+    from darenerf_plugin.data.video_cache import CameraFrames, VideoInfo
+
+    cams = []
+    for i in range(3):
+        src = tmp_path / f"cam{i:02d}.mp4"
+        src.write_bytes(b"stand-in")
+        t, h, w = 6, 8, 10
+        cam = CameraFrames(VideoInfo(src, t, w, h), 0, t, 1, tmp_path / "cache")
+        write_npy_stream(cam.path, cam.shape, np.uint8, [np.full(cam.shape, 7 * i, np.uint8)])
+        cams.append(cam)
+    # table (6 x 4 x 5 float32) + row totals (6 x 4 float64) + median (8 x 10 x 3) per camera
+    per_cam = 6 * 4 * 5 * np.dtype(imp.CUM_DTYPE).itemsize + 6 * 4 * 8 + 8 * 10 * 3
+    _disk_of(monkeypatch, (64 << 20) + 3 * per_cam - 1)
+    with pytest.raises(DiskSpaceError, match=r"the ISG weights of 3 camera\(s\) needs"):
+        imp.build_table(cams, "isg", {"gamma": 0.02}, 2, 1 << 20)
+    assert not (tmp_path / "cache" / "derived").exists() or not any((tmp_path / "cache" / "derived").iterdir())
+    _disk_of(monkeypatch, (64 << 20) + 3 * per_cam)
+    imp.build_table(cams, "isg", {"gamma": 0.02}, 2, 1 << 20)
+    # cached now: nothing left to size, a full disk no longer matters
+    _disk_of(monkeypatch, 0)
+    imp.build_table(cams, "isg", {"gamma": 0.02}, 2, 1 << 20)
