@@ -1,0 +1,112 @@
+"""bf16 autocast against fp32: training step time and training PSNR at equal steps, per method, on this device.
+
+Two trainers per method with the same seed and config, one with ``--mixed-precision off`` and one with ``bf16``
+(autocast of the forward pass, fp32 parameters, gradients and Adam state; the DTCWT and the compositing stay fp32),
+stepped in alternate blocks of ``--block`` steps (off, bf16, off, bf16 ...) so that load from other processes
+hits both alike. Reported: the mean step time of each, their ratio (bf16 / fp32, < 1: bf16 is faster), the CPU's
+bf16 instructions (AVX512-BF16, AMX: without them bf16 matrix products are emulated on CPU), and the mean training
+PSNR over the last quarter of the steps for each (the same rays in the same order, so their difference is the
+precision's effect on the fit).
+
+    python benchmarks/bench_mixed_precision.py --methods darenerf hexplane --steps 200 --block 10 --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import benchlib
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def cpu_bf16_flags() -> list[str]:
+    """The CPU's bf16-related instruction sets (empty: none, bf16 is emulated)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return []
+    flags: set[str] = set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags.update(f for f in line.split(":", 1)[1].split() if "bf16" in f or f.startswith("amx"))
+    return sorted(flags)
+
+
+def trainer_for(method: str, precision: str, args: argparse.Namespace, out: Path):
+    from darenerf_plugin.cli.train import build_config
+    from darenerf_plugin.engine.trainer import Trainer
+
+    cfg = build_config(method, ["--data", str(args.data), "--output-dir", str(out), "--preset", "quick",
+                                "--max-steps", str(args.steps), "--threads", str(args.threads), "--device",
+                                args.device, "--seed", str(args.seed), "--mixed-precision", precision,
+                                "--checkpoint-every", str(10**9), "--eval-images", "1"])
+    return Trainer(cfg, quiet=True)
+
+
+def run_method(method: str, args: argparse.Namespace, tmp: Path) -> dict:
+    trainers = {p: trainer_for(method, p, args, tmp / f"{method}-{p}") for p in ("off", "bf16")}
+    seconds: dict[str, list[float]] = {p: [] for p in trainers}
+    psnr: dict[str, list[float]] = {p: [] for p in trainers}
+    device = trainers["off"].device
+    for start in range(0, args.steps, args.block):
+        for p, tr in trainers.items():
+            for _ in range(min(args.block, args.steps - start)):
+                t0 = time.perf_counter()
+                scalars = tr.train_step()
+                benchlib.sync(device)
+                seconds[p].append(time.perf_counter() - t0)
+                tr.step += 1
+                if scalars is not None:
+                    psnr[p].append(float(scalars["train_psnr"]))
+    skip = args.skip
+    res = {"method": method}
+    for p in trainers:
+        res[f"ms_{p}"] = 1000 * float(np.mean(seconds[p][skip:]))
+        tail = psnr[p][-max(1, len(psnr[p]) // 4):]
+        res[f"train_psnr_{p}"] = float(np.mean(tail))
+    res["ratio_bf16_over_fp32"] = res["ms_bf16"] / res["ms_off"]
+    for tr in trainers.values():  # the run folders' locks (train() would release them when it returns)
+        if tr.lock is not None:
+            tr.lock.release()
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=REPO / "scenes" / "twister", help="dataset folder")
+    ap.add_argument("--methods", nargs="+", default=["darenerf", "hexplane"], help="registered methods")
+    ap.add_argument("--steps", type=int, default=200, help="training steps per trainer")
+    ap.add_argument("--block", type=int, default=10, help="steps of one trainer before switching to the other")
+    ap.add_argument("--skip", type=int, default=10, help="first steps left out of the mean step time (warm-up)")
+    ap.add_argument("--seed", type=int, default=0)
+    benchlib.add_common_args(ap, repeats=1)
+    args = ap.parse_args()
+    device = benchlib.setup(args)
+    info = benchlib.machine_info(device, args.threads)
+    info["cpu_bf16_instructions"] = cpu_bf16_flags()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_mixed_precision_"))
+    try:
+        rows = [run_method(m, args, tmp) for m in args.methods]
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"\n{args.steps} steps per trainer, blocks of {args.block}, {args.threads} threads, {device} "
+          f"({info['cpu']}; bf16 instructions: {', '.join(info['cpu_bf16_instructions']) or 'none'}); "
+          f"load average at start {info.get('load_average_at_start')}")
+    print(benchlib.markdown_table(
+        ["method", "ms / step fp32", "ms / step bf16", "bf16 / fp32", "train PSNR fp32 (last quarter)",
+         "train PSNR bf16"],
+        [[r["method"], r["ms_off"], r["ms_bf16"], r["ratio_bf16_over_fp32"], r["train_psnr_off"],
+          r["train_psnr_bf16"]] for r in rows]))
+    benchlib.write_json(args.json, {"machine": info, "args": {k: str(v) for k, v in vars(args).items()},
+                                    "results": rows})
+
+
+if __name__ == "__main__":
+    main()
