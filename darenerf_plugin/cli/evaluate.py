@@ -25,8 +25,9 @@ class EvalArgs:
     """Where to write the JSON (default: <run>/eval.json)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """Where to render."""
-    chunk: int = 8192
-    """Rays per rendering chunk."""
+    chunk: int = -1
+    """Rays per rendering chunk; -1 = automatic (on CPU about 2^19 sample slots, e.g. 950 rays at 550 samples per ray,
+    which renders 1.7-2x faster than 8192-ray chunks; on CUDA 8192)."""
     compressed: bool = False
     """Also write the compressed model file (<run>/model.drnf, as darenerf-export) and evaluate the model rebuilt
     from it: results.model_bytes_compressed, results.psnr_compressed (rendered again only where its decoded planes
@@ -47,6 +48,8 @@ def main(args: EvalArgs) -> Path:
     from darenerf_plugin.export.evaluation import compressed_results, compressed_summary, is_masked
     from darenerf_plugin.export.model_file import SUFFIX
 
+    if args.chunk == 0 or args.chunk < -1:
+        raise ConfigError(f"--chunk must be -1 (automatic) or a ray count >= 1, got {args.chunk}")
     run = run_dir_arg(args.run)
     loaded = load_run(run, device=args.device)
     dm = loaded.pipeline.datamanager

@@ -81,8 +81,9 @@ class ReportArgs:
     max_overhead: float = 0.15
     """Non-training time allowed per variant as a fraction of its largest budget; evaluations are cut to fewer
     images (and flagged) to stay within it."""
-    eval_chunk: int = 8192
-    """Rays per rendering chunk."""
+    eval_chunk: int = -1
+    """Rays per rendering chunk; -1 = automatic (on CPU about 2^19 sample slots, e.g. 950 rays at 550 samples per ray,
+    which renders 1.7-2x faster than 8192-ray chunks; on CUDA 8192)."""
     compressed: Literal["masked", "all", "none"] = "masked"
     """Which variants get a compressed size from darenerf_plugin.export (masked = DaReNeRF-S)."""
     compressed_every: bool = False
@@ -144,6 +145,8 @@ def main(argv: list[str] | None = None) -> dict | None:
 
     if args.output is None:
         raise ConfigError("--output DIR is required (the report folder)")
+    if args.eval_chunk == 0 or args.eval_chunk < -1:
+        raise ConfigError(f"--eval-chunk must be -1 (automatic) or a ray count >= 1, got {args.eval_chunk}")
     if args.render_only:
         path = Path(args.output) / "report.json"
         if not path.is_file():

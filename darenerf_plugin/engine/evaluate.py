@@ -142,7 +142,7 @@ def score_image(pred: Tensor, gt: Tensor, keys: Sequence[str], unavailable: dict
 
 @torch.no_grad()
 def evaluate_images(model: Any, datamanager: Any, ids: Sequence[int] | None = None,
-                    keys: Sequence[str] = ("psnr",), chunk: int = 8192,
+                    keys: Sequence[str] = ("psnr",), chunk: int = -1,
                     on_image: Callable[[int, Tensor, Tensor], None] | None = None,
                     on_outputs: Callable[[int, dict[str, Tensor], Tensor], None] | None = None,
                     progress: str | None = None) -> ImageEvaluation:

@@ -84,7 +84,7 @@ class RenderOptions:
     outputs: tuple[str, ...] = ("rgb",)
     depth_format: O.DepthFormat = "npy"
     depth_png_scale: float = 1000.0
-    chunk: int = 8192
+    chunk: int = -1
     fps: float = 10.0
 
 

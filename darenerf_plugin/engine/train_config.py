@@ -97,8 +97,9 @@ class TrainConfig:
     """Render some test images and log their PSNR every N steps (0 = only at the end)."""
     eval_images: int = 3
     """How many test images (evenly spaced) those evaluations render."""
-    eval_chunk: int = 8192
-    """Rays per chunk when rendering full images."""
+    eval_chunk: int = -1
+    """Rays per rendering chunk; -1 = automatic (on CPU about 2^19 sample slots, e.g. 950 rays at 550 samples per ray,
+    which renders 1.7-2x faster than 8192-ray chunks; on CUDA 8192)."""
     train_chunk: int = -1
     """Rays per forward/backward pass inside a training step: 0 = the whole batch in one pass; -1 = automatic (on
     CPU, passes of about 2^18 samples, e.g. 595 rays at 440 samples per ray; on CUDA the whole batch). The
@@ -132,9 +133,11 @@ class TrainConfig:
 
     def problems(self) -> Iterator[tuple[str, str]]:
         """Run settings that cannot work (a zero --log-every or --eval-chunk would fail only after training)."""
-        for name in ("max_steps", "checkpoint_every", "keep_checkpoints", "keep_optimizer_states", "log_every", "eval_chunk",
+        for name in ("max_steps", "checkpoint_every", "keep_checkpoints", "keep_optimizer_states", "log_every",
                      "max_nonfinite_steps"):
             yield from at_least(name, getattr(self, name), 1)
+        if self.eval_chunk == 0 or self.eval_chunk < -1:
+            yield "eval_chunk", f"must be -1 (automatic) or a ray count >= 1, got {self.eval_chunk}"
         for name in ("eval_every", "eval_images", "threads"):
             yield from at_least(name, getattr(self, name), 0)
         if self.train_chunk < -1:

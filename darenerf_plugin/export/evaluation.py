@@ -39,7 +39,7 @@ def _decoded_planes(model: torch.nn.Module) -> list[torch.Tensor]:
 
 
 @torch.no_grad()
-def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chunk: int = 8192) -> dict[str, Any]:
+def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chunk: int = -1) -> dict[str, Any]:
     """Write the run's model file to ``path``, rebuild the model from it, and measure it.
 
     The rebuilt model is rendered only where its decoded planes differ from the fp32 model's (``reference``, the

@@ -13,6 +13,11 @@ from darenerf_plugin.configs.base import InstantiateConfig
 from darenerf_plugin.data.batch import RayBatch
 
 
+# sample slots per automatic rendering chunk on CPU, and rays per chunk on CUDA (Model.render_chunk)
+AUTO_RENDER_SAMPLES = 2**19
+CUDA_RENDER_CHUNK = 8192
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelContext:
     """What the pipeline knows about the scene when it builds a model.
@@ -110,9 +115,21 @@ class Model(nn.Module, abc.ABC):
         """Scalars to log derived from a step's reduced loss values (e.g. the training PSNR of the MSE)."""
         return {}
 
+    def render_chunk(self, device: torch.device) -> int:
+        """Rays per chunk of an automatic (``chunk=-1``) :meth:`render`: on CPU about :data:`AUTO_RENDER_SAMPLES`
+        sample slots (the per-sample tensors of 8192-ray chunks, several hundred MB at hundreds of samples per
+        ray, made rendering 1.7-2x slower than ~1000-ray chunks; BENCHMARKS.md, "Rendering chunk size on CPU"),
+        on CUDA :data:`CUDA_RENDER_CHUNK`."""
+        spr = self.samples_per_ray()
+        if device.type == "cuda" or not spr:
+            return CUDA_RENDER_CHUNK
+        return max(64, AUTO_RENDER_SAMPLES // spr)
+
     @torch.no_grad()
-    def render(self, batch: RayBatch, chunk: int = 4096) -> dict[str, Tensor]:
-        """Render many rays without gradients, in chunks."""
+    def render(self, batch: RayBatch, chunk: int = -1) -> dict[str, Tensor]:
+        """Render many rays without gradients, in chunks of ``chunk`` rays (-1: :meth:`render_chunk`)."""
+        if chunk <= 0:
+            chunk = self.render_chunk(batch.origins.device)
         outs: dict[str, list[Tensor]] = {}
         for s in range(0, len(batch), chunk):
             n = min(chunk, len(batch) - s)

@@ -52,7 +52,7 @@ def available_nets(nets: tuple[str, ...]) -> tuple[tuple[str, ...], dict[str, st
 
 
 def evaluate_report_images(model: Any, datamanager: Any, ids: Sequence[int], lpips_nets: tuple[str, ...],
-                           chunk: int = 8192) -> ImageEvaluation:
+                           chunk: int = -1) -> ImageEvaluation:
     """Render and score test images ``ids`` with the live ``model`` (the report's metrics)."""
     keys = REPORT_METRICS + tuple(f"lpips_{n}" for n in lpips_nets)
     return evaluate_images(model, datamanager, ids, keys, chunk=chunk)

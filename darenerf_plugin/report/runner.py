@@ -95,7 +95,7 @@ class ReportSettings:
     """auto | alex | vgg | both | none."""
     max_overhead: float = 0.15
     """Non-training time allowed per variant, as a fraction of its largest budget (see the module docstring)."""
-    eval_chunk: int = 8192
+    eval_chunk: int = -1
     data_format: str | None = None
     compressed: str = "masked"
     """Which variants get a compressed size (darenerf_plugin.export): masked | all | none."""

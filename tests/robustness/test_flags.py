@@ -20,7 +20,7 @@ BAD_FLAGS = [
     (["--model.field.l1-density", "-1"], "--model.field.l1-density must be >= 0.0"),
     (["--optim.betas", "0.9", "1.5"], "--optim.betas must both be in [0, 1)"),
     (["--optim.eps", "0"], "--optim.eps must be > 0"),
-    (["--eval-chunk", "0"], "--eval-chunk must be >= 1, got 0"),
+    (["--eval-chunk", "0"], "--eval-chunk must be -1 (automatic) or a ray count >= 1, got 0"),
     (["--log-every", "0"], "--log-every must be >= 1, got 0"),
     (["--keep-checkpoints", "0"], "--keep-checkpoints must be >= 1"),
     (["--max-steps", "0"], "--max-steps must be >= 1"),
