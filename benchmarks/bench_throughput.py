@@ -397,7 +397,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--batch", type=int, nargs="+", default=[1024], help="rays per step (several: one table each)")
     ap.add_argument("--samples", type=int, default=None, help="cap on samples per ray (default: the grid rule)")
     ap.add_argument("--workload", choices=["dense", "configured"], default="dense")
-    ap.add_argument("--render-chunk", type=int, default=8192)
+    ap.add_argument("--render-chunk", type=int, default=-1, help="rays per render chunk (-1: the automatic chunk)")
     ap.add_argument("--seed", type=int, default=42)
     ap.add_argument("--sections", nargs="+", default=["throughput", "breakdown", "scaling"],
                     choices=["throughput", "breakdown", "scaling"])
