@@ -8,6 +8,7 @@ from typing import Literal
 
 import tyro
 
+from darenerf_plugin.configs.checks import flag, ray_chunk
 from darenerf_plugin.cli.common import cli_errors, run_dir_arg
 from darenerf_plugin.errors import ConfigError
 
@@ -48,8 +49,8 @@ def main(args: EvalArgs) -> Path:
     from darenerf_plugin.export.evaluation import compressed_results, compressed_summary, is_masked
     from darenerf_plugin.export.model_file import SUFFIX
 
-    if args.chunk == 0 or args.chunk < -1:
-        raise ConfigError(f"--chunk must be -1 (automatic) or a ray count >= 1, got {args.chunk}")
+    for name, problem in ray_chunk("chunk", args.chunk):
+        raise ConfigError(f"{flag([name])} {problem}")
     run = run_dir_arg(args.run)
     loaded = load_run(run, device=args.device)
     dm = loaded.pipeline.datamanager

@@ -9,6 +9,7 @@ from typing import Literal
 
 import tyro
 
+from darenerf_plugin.configs.checks import flag, ray_chunk
 from darenerf_plugin.cli.common import cli_errors, run_dir_arg
 
 PROG = "darenerf-render"
@@ -134,8 +135,8 @@ def main(args: RenderArgs) -> list[Path]:
         raise ConfigError(f"--depth-png-scale must be positive, got {args.depth_png_scale}")
     if args.fps is not None and args.fps <= 0:
         raise ConfigError(f"--fps must be positive, got {args.fps}")
-    if args.chunk == 0 or args.chunk < -1:
-        raise ConfigError(f"--chunk must be -1 (automatic) or a ray count >= 1, got {args.chunk}")
+    for name, problem in ray_chunk("chunk", args.chunk):
+        raise ConfigError(f"{flag([name])} {problem}")
     outputs = tuple(dict.fromkeys(args.outputs))
     if not outputs:
         raise ConfigError("--outputs needs at least one of rgb, depth, accumulation")

@@ -16,6 +16,7 @@ from typing import Literal
 
 import tyro
 
+from darenerf_plugin.configs.checks import flag, ray_chunk
 from darenerf_plugin.cli.common import cli_errors
 from darenerf_plugin.errors import ConfigError
 
@@ -145,8 +146,8 @@ def main(argv: list[str] | None = None) -> dict | None:
 
     if args.output is None:
         raise ConfigError("--output DIR is required (the report folder)")
-    if args.eval_chunk == 0 or args.eval_chunk < -1:
-        raise ConfigError(f"--eval-chunk must be -1 (automatic) or a ray count >= 1, got {args.eval_chunk}")
+    for name, problem in ray_chunk("eval_chunk", args.eval_chunk):
+        raise ConfigError(f"{flag([name])} {problem}")
     if args.render_only:
         path = Path(args.output) / "report.json"
         if not path.is_file():

@@ -62,3 +62,9 @@ def at_least(name: str, value: float | int, low: float | int) -> Iterator[tuple[
     """``(name, "must be >= low, got value")`` when ``value < low`` (helper for ``problems`` methods)."""
     if value < low:
         yield name, f"must be >= {low}, got {value}"
+
+
+def ray_chunk(name: str, value: int) -> Iterator[tuple[str, str]]:
+    """A rendering chunk must be -1 (automatic: ``Model.render_chunk``) or a ray count (helper for ``problems``)."""
+    if value != -1 and value < 1:
+        yield name, f"must be -1 (automatic) or a ray count >= 1, got {value}"

@@ -278,17 +278,16 @@ def _require_room(cams: list[CameraFrames], kind: str, params: dict, block: int)
     from darenerf_plugin.utils.diskspace import require_free
 
     key = dict(params, block=block)
-    todo = [cam for cam in cams if open_npy(derived_path(cam, kind, key, _table_shape(cam, block), CUM_DTYPE),
-                                            _table_shape(cam, block), CUM_DTYPE) is None]
+    todo = [(cam, shape) for cam, shape in ((c, _table_shape(c, block)) for c in cams)
+            if open_npy(derived_path(cam, kind, key, shape, CUM_DTYPE), shape, CUM_DTYPE) is None]
     if not todo:
         return
     need = 0
-    for cam in todo:
-        t, bh, bw = _table_shape(cam, block)
+    for cam, (t, bh, bw) in todo:
         need += t * bh * bw * np.dtype(CUM_DTYPE).itemsize + t * bh * 8  # the table and its row totals
         if kind == "isg":
             need += cam.hw[0] * cam.hw[1] * 3  # the median image
-    require_free(todo[0].path.parent.parent / "derived", need,
+    require_free(todo[0][0].path.parent.parent / "derived", need,
                  f"the {kind.upper()} weights of {len(todo)} camera(s)",
                  "free space, or put the caches on another disk (--dataparser.cache-root DIR)")
 
@@ -310,8 +309,8 @@ def build_table(cams: list[CameraFrames], kind: Literal["isg", "ist"], params: d
     cums, rows = [], []
     for cam in cams:
         frames = np.load(cam.ensure(), mmap_mode="r")
-        t, h, w, _ = frames.shape
-        shape = (t, -(-h // block), -(-w // block))
+        _, h, w, _ = frames.shape
+        shape = _table_shape(cam, block)
         key = dict(params, block=block)
         tapped: list[np.ndarray] = []
         if kind == "isg":

@@ -5,9 +5,9 @@ temporary file that is flushed, fsync'ed and renamed (so a kill at any moment le
 intact), and loaded with ``torch.load(weights_only=True)`` (no pickle code execution). The optimiser state (Adam's
 two moments: twice the model's size) is what ``--resume`` continues with, so only the newest ``keep_optimizer``
 checkpoints keep it; an older one is rewritten (atomically) without it when it ages out, and holds
-``"optimizer": None``: resuming from it (when every newer one is unreadable) restarts the moments, and says so. The model's parameters may
-have grown by coarse-to-fine upsampling since it was built; :func:`load_model_state` resizes them to the stored
-shapes before loading, instead of replaying the schedule.
+``"optimizer": None``: resuming from it (when every newer one is unreadable) restarts the moments, and says so.
+The model's parameters may have grown by coarse-to-fine upsampling since it was built; :func:`load_model_state`
+resizes them to the stored shapes before loading, instead of replaying the schedule.
 
 Before any tensor is loaded a checkpoint is checked against the run that loads it (:func:`check_matches`): its
 format version, the run config it was written under (method, field, plane type, dataset and every other field that
@@ -76,9 +76,11 @@ def save_checkpoint(run: Path, step: int, payload: dict[str, Any], keep: int, ke
     kept = list_checkpoints(run)
     for old in kept[:-max(keep, 1)]:
         old.unlink(missing_ok=True)
-    if keep_optimizer is not None:
-        for old in kept[-max(keep, 1):][:-max(keep_optimizer, 1)]:
-            drop_optimizer_state(old)
+    kept = kept[-max(keep, 1):]
+    if keep_optimizer is not None and len(kept) > max(keep_optimizer, 1):
+        # only the one that has just aged out: the older ones were rewritten when they aged out in turn (a read and
+        # a rewrite per save, not one per kept checkpoint)
+        drop_optimizer_state(kept[-max(keep_optimizer, 1) - 1])
     return path
 
 

@@ -9,7 +9,7 @@ from typing import Literal
 
 import tyro
 
-from darenerf_plugin.configs.checks import at_least
+from darenerf_plugin.configs.checks import at_least, ray_chunk
 from darenerf_plugin.data.datamanager import DataManagerConfig
 from darenerf_plugin.data.dataparser import DataParserConfig
 from darenerf_plugin.models.base import ModelConfig
@@ -136,8 +136,7 @@ class TrainConfig:
         for name in ("max_steps", "checkpoint_every", "keep_checkpoints", "keep_optimizer_states", "log_every",
                      "max_nonfinite_steps"):
             yield from at_least(name, getattr(self, name), 1)
-        if self.eval_chunk == 0 or self.eval_chunk < -1:
-            yield "eval_chunk", f"must be -1 (automatic) or a ray count >= 1, got {self.eval_chunk}"
+        yield from ray_chunk("eval_chunk", self.eval_chunk)
         for name in ("eval_every", "eval_images", "threads"):
             yield from at_least(name, getattr(self, name), 0)
         if self.train_chunk < -1:

@@ -128,8 +128,10 @@ class Model(nn.Module, abc.ABC):
     @torch.no_grad()
     def render(self, batch: RayBatch, chunk: int = -1) -> dict[str, Tensor]:
         """Render many rays without gradients, in chunks of ``chunk`` rays (-1: :meth:`render_chunk`)."""
-        if chunk <= 0:
+        if chunk == -1:
             chunk = self.render_chunk(batch.origins.device)
+        elif chunk < 1:
+            raise ValueError(f"chunk must be -1 (automatic) or a ray count >= 1, got {chunk}")
         outs: dict[str, list[Tensor]] = {}
         for s in range(0, len(batch), chunk):
             n = min(chunk, len(batch) - s)

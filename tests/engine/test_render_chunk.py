@@ -1,6 +1,7 @@
 """Automatic rendering chunks: sized by the samples per ray on CPU, fixed on CUDA, and the same image as any
 explicit chunk."""
 
+import pytest
 import torch
 
 from darenerf_plugin.cli.train import build_config
@@ -33,3 +34,5 @@ def test_automatic_chunk_renders_the_same_image(dynamic_scene, tmp_path):
     for k in ("rgb", "depth", "accumulation"):
         torch.testing.assert_close(auto[k], one[k], rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(small[k], one[k], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="chunk must be -1 .automatic. or a ray count >= 1, got 0"):
+        model.render(rays, chunk=0)

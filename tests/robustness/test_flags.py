@@ -64,3 +64,17 @@ def test_non_finite_model_is_never_saved(static_scene, tmp_path):
         trainer.save()
     assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir()) == ["step-000000001.pt"]
     assert ckpts[0].read_bytes() == good
+
+
+@pytest.mark.parametrize("chunk", [0, -2])
+def test_render_chunk_flags_of_eval_render_and_report(chunk, tmp_path):
+    from darenerf_plugin.cli import evaluate, render, report
+    from darenerf_plugin.errors import ConfigError
+
+    msg = f"must be -1 .automatic. or a ray count >= 1, got {chunk}"
+    with pytest.raises(ConfigError, match=f"--chunk {msg}"):
+        evaluate.main(evaluate.EvalArgs(run=tmp_path, chunk=chunk))
+    with pytest.raises(ConfigError, match=f"--chunk {msg}"):
+        render.main(render.RenderArgs(run=tmp_path, chunk=chunk))
+    with pytest.raises(ConfigError, match=f"--eval-chunk {msg}"):
+        report.main(["--data", str(tmp_path), "--output", str(tmp_path / "r"), "--eval-chunk", str(chunk)])
