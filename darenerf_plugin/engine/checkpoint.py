@@ -31,7 +31,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from darenerf_plugin.errors import CheckpointError, RunWarning
+from darenerf_plugin.errors import CheckpointError, ConfigError, RunWarning
 from darenerf_plugin.utils.io import atomic_write
 
 FORMAT = 1
@@ -207,6 +207,20 @@ def differences(saved: Any, current: Any, ignore: Iterable[str] = (), prefix: st
     return [] if saved == current else [prefix.rstrip(".")]
 
 
+def with_defaults(saved: dict[str, Any]) -> dict[str, Any]:
+    """A recorded run config read back through :class:`TrainConfig` and serialised again: a field added to the
+    configs after the checkpoint was written takes its default, as it does when the run's config.json is read
+    (``load_run_config``), so it is not a difference. A record that does not read back (a field since removed) is
+    compared as it is."""
+    from darenerf_plugin.configs import serialize
+    from darenerf_plugin.engine.train_config import TrainConfig  # the engine's config imports this module's users
+
+    try:
+        return serialize.to_dict(serialize.from_dict(TrainConfig, saved))
+    except ConfigError:
+        return saved
+
+
 IDENTITY = ("method_name", "data", "dataparser", "model")
 """The config fields that make a checkpoint belong to a run: the method, the scene (folder and dataparser
 settings) and the model (field, plane type, sizes, schedules). Schedules, logging and data sampling may change."""
@@ -232,6 +246,7 @@ def check_matches(path: Path, data: dict[str, Any], config: dict[str, Any], mode
             raise CheckpointError(path, "config", "the recorded run config is not valid JSON") from None
         if not isinstance(saved, dict):
             raise CheckpointError(path, "config", "the recorded run config is not a JSON object")
+        saved = with_defaults(saved)
         diff = differences({k: saved.get(k) for k in IDENTITY}, {k: config.get(k) for k in IDENTITY})
         if diff:
             raise CheckpointError(path, "config", f"written by a different run: differs in {', '.join(diff[:6])}"

@@ -124,3 +124,36 @@ def test_half_written_runs(run_a, tmp_path, cli):
     empty.mkdir()
     code, _, err = cli(export.entrypoint, "darenerf-export", ["--run", empty])
     assert_one_line_error(code, err, "darenerf-export", "not a run folder (no config.json)")
+
+
+def test_checkpoint_from_before_a_config_field_was_added_still_loads(run_a, cli):
+    """A run recorded before a model field existed (here the occlusion loss settings, removed from its config.json
+    and from the config inside its checkpoints) evaluates and resumes: the missing field takes its default, as
+    config.json's reader gives it, and is not a difference. A field that really differs is still refused."""
+    import json
+
+    from darenerf_plugin.engine import checkpoint as ckpt
+
+    scene, run = run_a
+
+    def drop(cfg):
+        for key in ("occlusion_weight", "occlusion_fraction"):
+            del cfg["model"][key]
+        return cfg
+
+    cfg_path = run / "config.json"
+    cfg_path.write_text(json.dumps(drop(json.loads(cfg_path.read_text()))))
+    for path in ckpt.list_checkpoints(run):
+        data = torch.load(path, map_location="cpu", weights_only=False)
+        data["config"] = json.dumps(drop(json.loads(data["config"])))
+        torch.save(data, path)
+    code, _, err = cli(evaluate.entrypoint, "darenerf-eval", ["--run", run])
+    assert code == 0, err
+    code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", scene, "--output-dir", run, *MICRO,
+                                                 "--checkpoint-every", "1", "--max-steps", "3", "--resume"])
+    assert code == 0, err
+    # an added field set to something other than its default is a difference
+    code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", scene, "--output-dir", run, *MICRO,
+                                                 "--checkpoint-every", "1", "--max-steps", "4", "--resume",
+                                                 "--model.occlusion-weight", "0.5"])
+    assert_one_line_error(code, err, "darenerf-train", "holds a different run", "model.occlusion_weight")
