@@ -90,6 +90,21 @@ class RadianceModelConfig(ModelConfig):
     """Optical depth is sigma * delta * distance_scale (TensoRF / HexPlane: 25)."""
     weight_threshold: float = 1e-4
     """Colour is evaluated only at samples whose weight exceeds this."""
+    occlusion_weight: float = 0.0
+    """Weight of the occlusion loss (FreeNeRF, Yang et al. 2023, sec. 3.2): the density of the samples in the first
+    ``occlusion_fraction`` of each ray's sampled interval, summed per ray and divided by the ray's sample count,
+    averaged over the rays. It is aimed at captures with few distinct viewpoints, where each training view can be
+    explained by its own floaters just in front of the near plane, which the other views never see; 0 = off
+    (neither HexPlane nor DaReNeRF has it)."""
+    occlusion_fraction: float = 0.1
+    """Share of each ray's sampled interval, from its start, that the occlusion loss covers (FreeNeRF: the first 10
+    of 128 samples)."""
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        if self.occlusion_weight < 0:
+            yield "occlusion_weight", f"must be >= 0, got {self.occlusion_weight}"
+        if not 0 < self.occlusion_fraction <= 1:
+            yield "occlusion_fraction", f"must be in (0, 1], got {self.occlusion_fraction}"
 
 
 def voxels_to_reso(n_voxels: int, box: Tensor) -> tuple[int, int, int]:
@@ -259,12 +274,20 @@ class RadianceModel(Model):
             dirs = viewdirs[:, None, :].expand(-1, n_used, -1)[app]
             rgb = rgb.masked_scatter(app[..., None], self.field.color(state, xn[app], ta, dirs).to(rgb.dtype))
         color, acc, depth = composite(weights, rgb, z, batch.background)
-        return {"rgb": color, "accumulation": acc, "depth": depth, "_state": state,  # type: ignore[dict-item]
-                "num_samples": valid.sum()}
+        out = {"rgb": color, "accumulation": acc, "depth": depth, "_state": state,  # type: ignore[dict-item]
+               "num_samples": valid.sum()}
+        if self.config.occlusion_weight > 0:
+            front = t_min + self.config.occlusion_fraction * (t_max - t_min).clamp(min=0)
+            in_front = valid & (z < front[:, None])
+            # per ray: the front samples' density over the ray's sample count (FreeNeRF's (1/K) sum_k m_k sigma_k)
+            out["_occlusion"] = (sigma * in_front).sum(-1) / max(n_samples, 1)
+        return out
 
     def losses(self, outputs: dict[str, Tensor], batch: RayBatch, lr_scale: float) -> dict[str, Loss]:
         assert batch.rgb is not None
         out = {"mse": ray_mean(F.mse_loss(outputs["rgb"], batch.rgb))}
+        if "_occlusion" in outputs:
+            out["occlusion"] = ray_mean(self.config.occlusion_weight * outputs["_occlusion"].mean())
         # the field's regularisers depend on its parameters only, not on the rays
         out.update({k: per_step(v) for k, v in self.field.losses(outputs["_state"], lr_scale).items()})
         return out
@@ -282,6 +305,10 @@ class RadianceModel(Model):
         if occ.update_steps:
             out.append(("occupancy grid", f"updates at {list(occ.update_steps)}",
                         "box shrink at the first" if occ.shrink_box and not self.context.ndc else "no box shrink"))
+        if self.config.occlusion_weight > 0:
+            out.append(("occlusion loss", f"weight {self.config.occlusion_weight:g} on the first "
+                                          f"{self.config.occlusion_fraction:.0%} of each ray",
+                        "density in front of the cameras penalised (FreeNeRF)"))
         if g.upsample_steps:
             sched = log_schedule(g.init_voxels, g.final_voxels, len(g.upsample_steps))
             t = f", time {g.time_init} -> {g.time_final}" if self.context.dynamic else ""
