@@ -26,6 +26,12 @@ from darenerf_plugin.registry import MethodSpecification
 # frames) 0.33-0.37 s; with two threads and the occupancy grid culling, about 10 minutes in all.
 QUICK_LLFF_STEPS = 3000
 QUICK_PLENOPTIC_STEPS = 2500
+# Occlusion loss of the quick video preset (FreeNeRF; not in the paper, whose rigs have 18-21 cameras). With 5
+# training cameras both methods park density just behind the near plane, where each camera explains its own view
+# and the others do not see it; the test PSNR follows how far in front of the scene the expected depth sits. On the
+# studio rig (2 seeds, 30 frames of cam00) 0.01 took DaReNeRF from 25.3 to 28.0 dB and HexPlane from 24.6 to 28.5
+# dB (BENCHMARKS.md, "Video rigs: floaters in front of the cameras"); the same value for both methods.
+QUICK_PLENOPTIC_OCCLUSION = 0.01
 QUICK_NDC_SAMPLES = 64  # NDC rays cross the whole frustum: the grid rule would give ~230 (64^3) to ~700 (192^3)
 QUICK_BATCH = 1024
 # Quick NeRF-synthetic preset: 4000 steps of batch 2048. Ten minutes of training on toys (2 threads) reach step
@@ -199,7 +205,8 @@ def _quick_plenoptic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
     """~10 minutes on 2 CPU cores for a 128x96, 6-camera, 30-frame video (the kitchen scene): fixed NDC sample
     count (for rigs that get NDC rays; kitchen's 5 training cameras are too few, see DataManagerConfig.ndc_min_cameras,
     so it samples a world-space frustum box by the grid rule), a small grid, time grid about half the frame count,
-    and the hierarchical sampler with about ten keyframes (the paper's 300 frames / 30)."""
+    the hierarchical sampler with about ten keyframes (the paper's 300 frames / 30), and the occlusion loss
+    against floaters in front of the cameras of a small rig."""
     m = cfg.model
     assert isinstance(m, RadianceModelConfig)
     steps = QUICK_PLENOPTIC_STEPS
@@ -211,6 +218,7 @@ def _quick_plenoptic(cfg: TrainConfig, scene: SceneInfo) -> TrainConfig:
     m.occupancy = dataclasses.replace(m.occupancy, update_steps=scaled(m.occupancy.update_steps, f), num_times=8,
                                       threshold=QUICK_EMPTINESS_THRESHOLD)
     m.ndc_samples = QUICK_NDC_SAMPLES
+    m.occlusion_weight = QUICK_PLENOPTIC_OCCLUSION
     sampler = cfg.datamanager.sampler
     assert isinstance(sampler, HierarchicalSamplerConfig)
     cfg.datamanager.sampler = dataclasses.replace(sampler, keyframe_every=max(1, scene.num_times // 10), weight_block=1)

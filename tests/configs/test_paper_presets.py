@@ -49,6 +49,7 @@ EXPECTED = {
         "tv_spatial": 1e-4, "tv_temporal": 1e-4, "tv_time_axis_ratio": 2.0,
         "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": False,
         "density_activation": "softplus", "feature_pe": 2, "view_pe": 2, "mask_weight": 1e-11, "sampler": None,
+        "occlusion_weight": 0.0,
     }),
     "plenoptic": (("hexplane", "darenerf", "darenerf-s"), {
         "max_steps": 100000, "batch_size": 4096,
@@ -61,6 +62,7 @@ EXPECTED = {
         "density_activation": "relu", "feature_pe": 0, "view_pe": 0, "mask_weight": 1e-11,
         "sampler": {"stage_fractions": (0.1, 0.5, 0.4), "isg_gamma_stage1": 0.02, "isg_gamma_stage2": 0.02,
                     "ist_alpha": 0.2, "keyframe_every": 30},
+        "occlusion_weight": 0.0,
     }),
     "blender": (("tensorf", "darenerf", "darenerf-s"), {
         "max_steps": 30000, "batch_size": 4096,
@@ -71,6 +73,7 @@ EXPECTED = {
         "l1_density_after_occupancy": 4e-5,
         "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": True,
         "density_activation": "softplus", "feature_pe": 2, "view_pe": 2, "mask_weight": 2.5e-11, "sampler": None,
+        "occlusion_weight": 0.0,
     }),
     "llff": (("tensorf", "darenerf", "darenerf-s"), {
         "max_steps": 30000, "batch_size": 4096,
@@ -80,6 +83,7 @@ EXPECTED = {
         "shrink_box": False, "tv_spatial": 1e-2, "tv_temporal": 1e-3, "tv_time_axis_ratio": 1.0,
         "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": True,
         "density_activation": "relu", "feature_pe": 0, "view_pe": 0, "mask_weight": 2.5e-11, "sampler": None,
+        "occlusion_weight": 0.0,
     }),
 }
 
@@ -106,6 +110,7 @@ def _actual(cfg) -> dict:
         "sampler": ({k: getattr(s, k) for k in ("stage_fractions", "isg_gamma_stage1", "isg_gamma_stage2",
                                                 "ist_alpha", "keyframe_every")}
                     if isinstance(s, HierarchicalSamplerConfig) else None),
+        "occlusion_weight": m.occlusion_weight,
     }
 
 
@@ -133,6 +138,15 @@ def test_paper_preset_planes_and_masks(family, method):
     assert isinstance(planes, DarePlaneConfig)
     assert (planes.levels, planes.biort) == (1, "near_sym_a")
     assert planes.masks == (method == "darenerf-s")
+
+
+@pytest.mark.parametrize("method", ["hexplane", "darenerf", "darenerf-s"])
+def test_quick_video_preset_has_the_occlusion_loss_for_every_method(method):
+    """The quick Plenoptic preset adds the occlusion loss (not in the paper; BENCHMARKS.md "Video rigs"), with the
+    same weight and range for DaReNeRF and its baseline; the quick D-NeRF preset does not."""
+    video = registry.method(method).make_config("quick", _scene("plenoptic")).model
+    assert (video.occlusion_weight, video.occlusion_fraction) == (0.01, 0.1)
+    assert registry.method(method).make_config("quick", _scene("dnerf")).model.occlusion_weight == 0.0
 
 
 def test_a_changed_preset_value_is_reported():
