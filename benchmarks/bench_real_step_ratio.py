@@ -17,7 +17,6 @@ Existing runs trained side by side can be compared without training: ``--runs RU
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -30,21 +29,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchlib  # noqa: E402
 
 
-def logged(run: Path, key: str = "wall_seconds") -> dict[int, float]:
-    """A logged scalar at each logged step of a run (``wall_seconds``: training seconds; the final-evaluation
-    record, which repeats the last step, is left out)."""
-    out: dict[int, float] = {}
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        if line.strip():
-            rec = json.loads(line)
-            if key in rec and "final" not in rec:
-                out[int(rec["step"])] = float(rec[key])
-    return out
-
-
 def clock(run: Path) -> dict[int, float]:
     """Training seconds at each logged step of a run."""
-    return logged(run, "wall_seconds")
+    return benchlib.logged(run, "wall_seconds")
 
 
 def mean_over(values: dict[int, float], lo: int, hi: int) -> float | None:
@@ -129,7 +116,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         runs = train_side_by_side(args, root)
         labels = list(args.methods)
     res = ratios(clock(runs[0]), clock(runs[1]), args.windows,
-                 logged(runs[0], "samples"), logged(runs[1], "samples"))
+                 benchlib.logged(runs[0], "samples"), benchlib.logged(runs[1], "samples"))
     res.update(labels=labels, runs=[str(r) for r in runs], load_before=load_before, load_after=os.getloadavg(),
                seconds=time.time() - start, machine=benchlib.cpu_model(), threads=args.threads)
     print(f"{labels[0]} / {labels[1]}: {res['ratio_total']:.3f} over steps to {res['last_step']} "

@@ -150,6 +150,18 @@ def markdown_table(headers: list[str], rows: list[list[Any]]) -> str:
     return "\n".join(out)
 
 
+def logged(run: Path, key: str) -> dict[int, float]:
+    """A scalar of a run's metrics.jsonl at each logged step (the final-evaluation record, which repeats the last
+    step, left out)."""
+    out: dict[int, float] = {}
+    for line in (Path(run) / "metrics.jsonl").read_text().splitlines():
+        if line.strip():
+            rec = json.loads(line)
+            if key in rec and "final" not in rec:
+                out[int(rec["step"])] = float(rec[key])
+    return out
+
+
 def write_json(path: Path | None, obj: Any) -> None:
     if path is None:
         return

@@ -8,19 +8,12 @@ BENCHMARKS.md.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
+import sys
 from pathlib import Path
 
-
-def logged(run: Path, key: str = "train_psnr") -> dict[int, float]:
-    out = {}
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        if line.strip():
-            rec = json.loads(line)
-            if key in rec:
-                out[int(rec["step"])] = float(rec[key])
-    return out
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchlib import logged  # noqa: E402
 
 
 def window_means(a: dict[int, float], b: dict[int, float], lo: int, hi: int) -> tuple[float, float, int] | None:
