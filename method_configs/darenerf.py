@@ -21,6 +21,15 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # 1e-9 it is ~0.09 lr, enough to prune such coefficients within a quick run; 2e-8 pruned to 2.4 % kept and cost
 # 1.4 dB (BENCHMARKS.md, export section).
 QUICK_MASK_WEIGHT = 1e-9
+# Learning-rate scale of the wavelet subbands in DaReNeRF's quick presets (--optim.highpass-lr-scale; the only
+# setting besides the planes in which DaReNeRF differs from its baseline, and one dense planes have no parameters
+# for). At the planes' rate, Adam's steps on the 12 subband maps move the decoded planes further than the lowpass
+# does (twister, step 1000: RMS 6.7e-4 per step from the subbands, 4.8e-4 from the lowpass, 5.5e-4 for HexPlane's
+# texels), and they are mostly batch noise; DaReNeRF then fitted the training rays 0.65-0.80 dB worse than
+# HexPlane before the first upsampling. With the subbands frozen, or at 0.25 of the rate, that deficit is gone and
+# the test PSNR at 1200 steps rises from 26.92 to 27.29 dB, above HexPlane's 27.08 (BENCHMARKS.md, "Where
+# DaReNeRF's fitting deficit comes from"). The paper presets keep the paper's one rate for all coefficients.
+QUICK_HIGHPASS_LR_SCALE = 0.25
 
 
 def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
@@ -28,6 +37,8 @@ def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg.method_name = "darenerf-s" if masks else "darenerf"
     weight = QUICK_MASK_WEIGHT if preset == "quick" else MASK_WEIGHT[scene.kind]
     cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=weight)  # type: ignore[attr-defined]
+    if preset == "quick":
+        cfg.optim.highpass_lr_scale = QUICK_HIGHPASS_LR_SCALE
     return cfg
 
 

@@ -136,6 +136,32 @@ def dynamic_scene(tmp_path: Path) -> Path:
     return write_blender_scene(tmp_path / "dynamic_scene", dynamic=True)
 
 
+BENCHMARKS_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.fixture(scope="session")
+def load_benchmark():
+    """Import a script of benchmarks/ by name (``load_benchmark("bench_viewer")``); benchmarks/ is on sys.path
+    while the session runs, since the scripts import their sibling benchlib."""
+    import importlib.util
+
+    sys.path.insert(0, str(BENCHMARKS_DIR))
+    loaded = {}
+
+    def load(name: str):
+        if name not in loaded:
+            spec = importlib.util.spec_from_file_location(name, BENCHMARKS_DIR / f"{name}.py")
+            mod = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(mod)
+            loaded[name] = mod
+        return loaded[name]
+
+    try:
+        yield load
+    finally:
+        sys.path.remove(str(BENCHMARKS_DIR))
+
+
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory) -> Path:
     """A dynamic ball scene trained 30 steps on a 16^3 HexPlane (about 10 s): enough for a visible, time-varying

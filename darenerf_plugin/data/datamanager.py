@@ -261,7 +261,10 @@ class DataManager:
         return torch.full((n, 3), value)
 
     def _targets(self, px: np.ndarray | Tensor, bg: Tensor | None) -> Tensor:
-        x = (torch.from_numpy(px) if isinstance(px, np.ndarray) else px).float() / 255.0
+        if isinstance(px, np.ndarray):
+            # a read-only view (a frame cache opened read-only) is copied: torch warns on non-writable arrays
+            px = torch.from_numpy(px if px.flags.writeable else px.copy())
+        x = px.float() / 255.0
         rgb = x[:, :3]
         if x.shape[1] == 4:
             a = x[:, 3:4]

@@ -10,11 +10,16 @@ from darenerf_plugin.engine.train_config import OptimizerConfig
 
 def build_optimizer(config: OptimizerConfig, groups: dict[str, list[nn.Parameter]]) -> torch.optim.Adam:
     """Adam over the model's parameter groups; unknown group names are an error naming the known ones."""
-    lrs = {"grid": config.lr_grid, "grid_lowpass": config.lr_grid * config.lowpass_lr_scale, "net": config.lr_net}
+    lr = config.lr_grid
+    lrs = {"grid": lr, "grid_lowpass": lr * config.lowpass_lr_scale, "grid_highpass": lr * config.highpass_lr_scale,
+           "net": config.lr_net}
     groups = dict(groups)
+    # A band at the grid's own rate joins the grid group, lowpass first, then highpass, then the rest: with both
+    # scales 1 the parameter order (and so a checkpoint's optimiser state) is the planes' registration order, and a
+    # run with only the lowpass scaled keeps the groups it had before the highpass could be scaled.
+    if config.highpass_lr_scale == 1.0:
+        groups["grid"] = list(groups.pop("grid_highpass", [])) + list(groups.get("grid", []))
     if config.lowpass_lr_scale == 1.0:
-        # one grid group, lowpass first: the parameter order (and so a checkpoint's optimiser state) of the planes
-        # as registered, unchanged by the split
         groups["grid"] = list(groups.pop("grid_lowpass", [])) + list(groups.get("grid", []))
     unknown = set(groups) - set(lrs)
     if unknown:

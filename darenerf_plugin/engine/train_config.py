@@ -27,9 +27,14 @@ class OptimizerConfig:
     """Learning rate of V^RF, the density basis and the colour MLP (supplementary E: 0.001)."""
     lowpass_lr_scale: float = 1.0
     """Multiplier on lr_grid for wavelet lowpass coefficients (DaReNeRF; planes without them ignore it). The
-    level-1 lowpass is a full-size map seen through the 2-D synthesis lowpass filter, whose DC gain is 2, so at
-    the same rate Adam moves a decoded plane's low frequencies about twice as far per step as it moves dense
-    texels (BENCHMARKS.md, plane-fit ablation); 0.5 gives them the dense plane's step. 1 = the paper."""
+    level-1 lowpass is a full-size map seen through the synthesis lowpass filter; in the NeRF, with the subbands
+    frozen, it fits as fast as HexPlane's texels at the same rate, and at half the rate about 1 dB slower
+    (BENCHMARKS.md, "Where DaReNeRF's fitting deficit comes from"). 1 = the paper."""
+    highpass_lr_scale: float = 1.0
+    """Multiplier on lr_grid for the oriented wavelet subbands (DaReNeRF; planes without them ignore it). At the
+    planes' rate the subbands' Adam steps move a decoded plane further than its lowpass does, and more than
+    HexPlane's texels move per step, with steps that are mostly batch noise (BENCHMARKS.md, "Where DaReNeRF's
+    fitting deficit comes from"). 1 = the paper."""
     betas: tuple[float, float] = (0.9, 0.99)
     """Adam betas (supplementary E: 0.9, 0.99)."""
     eps: float = 1e-8
@@ -47,6 +52,7 @@ class OptimizerConfig:
         yield from at_least("lr_grid", self.lr_grid, 0.0)
         yield from at_least("lr_net", self.lr_net, 0.0)
         yield from at_least("lowpass_lr_scale", self.lowpass_lr_scale, 0.0)
+        yield from at_least("highpass_lr_scale", self.highpass_lr_scale, 0.0)
         if not all(0.0 <= b < 1.0 for b in self.betas):
             yield "betas", f"must both be in [0, 1), got {self.betas}"
         if not self.eps > 0:

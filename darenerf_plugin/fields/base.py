@@ -65,8 +65,9 @@ class Field(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
-        """Parameters per optimiser group: ``"grid"`` (planes, coefficients, masks), ``"grid_lowpass"`` (wavelet
-        lowpass coefficients, rate scaled by ``--optim.lowpass-lr-scale``) and ``"net"`` (MLPs, bases)."""
+        """Parameters per optimiser group: ``"grid"`` (planes, lines, masks), ``"grid_lowpass"`` and
+        ``"grid_highpass"`` (wavelet lowpass and oriented-subband coefficients, rates scaled by
+        ``--optim.lowpass-lr-scale`` / ``--optim.highpass-lr-scale``) and ``"net"`` (MLPs, bases)."""
 
     def losses(self, state: Any, scale: float) -> dict[str, Tensor]:
         """Weighted regularisers of the field's parameters (TV, L1, mask ...), counted once per training step

@@ -213,14 +213,14 @@ class PlaneField(Field):
 
     # ----------------------------------------------------------------------------------------------- training
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
-        lowpass = self.planes.lowpass_parameters()
-        low_ids = {id(p) for p in lowpass}
-        grid = [p for p in self.planes.parameters() if id(p) not in low_ids]
+        lowpass, highpass = self.planes.lowpass_parameters(), self.planes.highpass_parameters()
+        band_ids = {id(p) for p in lowpass + highpass}
+        grid = [p for p in self.planes.parameters() if id(p) not in band_ids]
         grid += list(self.lines.parameters()) if self.lines is not None else []
         net = list(self.app_basis.parameters()) + list(self.mlp.parameters())
         if self.density_weights is not None:
             net += list(self.density_weights)
-        return {"grid": grid, "grid_lowpass": lowpass, "net": net}
+        return {"grid": grid, "grid_lowpass": lowpass, "grid_highpass": highpass, "net": net}
 
     def components(self) -> list[tuple[str, str, str]]:
         if self.dynamic:

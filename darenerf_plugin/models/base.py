@@ -82,7 +82,7 @@ class Model(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
-        """Parameters per optimiser group (``"grid"``, ``"grid_lowpass"``, ``"net"``)."""
+        """Parameters per optimiser group (``"grid"``, ``"grid_lowpass"``, ``"grid_highpass"``, ``"net"``)."""
 
     def before_step(self, step: int) -> list[str]:
         """Run the schedule events due at ``step`` (before its forward pass). Returns what happened, e.g.

@@ -104,6 +104,11 @@ class PlaneParam(nn.Module, abc.ABC):
         ``--optim.lowpass-lr-scale``); none for parameterisations without a lowpass."""
         return []
 
+    def highpass_parameters(self) -> list[nn.Parameter]:
+        """Parameters that hold wavelet highpass (oriented subband) coefficients (the optimiser's ``grid_highpass``
+        group, see ``--optim.highpass-lr-scale``); none for parameterisations without them."""
+        return []
+
     def losses(self) -> dict[str, Tensor]:
         """Weighted losses of the parameterisation itself (e.g. the mask loss), summed into the total."""
         return {}

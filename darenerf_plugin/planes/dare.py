@@ -145,6 +145,9 @@ class DarePlanes(PlaneParam):
     def lowpass_parameters(self) -> list[nn.Parameter]:
         return list(self.lowpass)
 
+    def highpass_parameters(self) -> list[nn.Parameter]:
+        return [h for hs in self.highpass for h in hs]
+
     def losses(self) -> dict[str, Tensor]:
         if not self.config.masks:
             return {}

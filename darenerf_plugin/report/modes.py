@@ -28,6 +28,7 @@ from typing import Any
 
 from darenerf_plugin import registry
 from darenerf_plugin.data.scene import SceneInfo
+from darenerf_plugin.engine.train_config import OptimizerConfig
 from darenerf_plugin.errors import ConfigError
 from darenerf_plugin.planes.dense import DensePlaneConfig
 from darenerf_plugin.report.edits import SetBiort, SetMaskWeight, SetTrainFraction, SetWaveletLevels, as_dict
@@ -99,6 +100,10 @@ def baseline_for(method: str, scene: SceneInfo, preset: str = "quick") -> str | 
         return None
     dense = copy.deepcopy(cfg)
     dense.model.field.planes = DensePlaneConfig()  # type: ignore[attr-defined]
+    # the wavelet bands' rate scales act on no parameter of dense planes (DaReNeRF's quick presets set one)
+    plain = OptimizerConfig()
+    dense.optim = dataclasses.replace(dense.optim, lowpass_lr_scale=plain.lowpass_lr_scale,
+                                      highpass_lr_scale=plain.highpass_lr_scale)
     target = _comparable(dense)
     for name, other in sorted(registry.methods().items()):
         if name == method or scene.kind not in other.scene_kinds:

@@ -54,6 +54,7 @@ from typing import Any
 import torch
 
 from darenerf_plugin.configs import serialize
+from darenerf_plugin.engine.checkpoint import with_defaults
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.engine.evaluate import evenly_spaced
 from darenerf_plugin.errors import ConfigError, UserError
@@ -160,6 +161,16 @@ def fingerprint(variant: Variant, cfg: TrainConfig, settings: ReportSettings) ->
             "steps": list(settings.steps), "eval_images": settings.eval_images,
             "final_images": settings.final_images, "lpips": settings.lpips, "compressed": settings.compressed,
             "compressed_every": settings.compressed_every}
+
+
+def stored_fingerprint(fp: dict[str, Any]) -> dict[str, Any]:
+    """A stored entry's fingerprint with its config read back through TrainConfig (``with_defaults``), so that a
+    config field added since the entry was written takes its default and is no difference; one that really
+    differs still is."""
+    config = with_defaults(fp.get("config", {}))
+    for k in _FREE_FIELDS:
+        config.pop(k, None)
+    return {**fp, "config": config}
 
 
 def diff_paths(a: Any, b: Any, prefix: str = "") -> list[str]:
@@ -523,8 +534,8 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
         fp = fingerprint(v, cfg, settings)
         entry = read_entry(run_dir / ENTRY_FILE)
         wanted = v.name in rerun or slug(v.name) in rerun
-        if entry is not None and not wanted and entry["fingerprint"] != fp:
-            diff = diff_paths(entry["fingerprint"], fp)
+        if entry is not None and not wanted and stored_fingerprint(entry["fingerprint"]) != fp:
+            diff = diff_paths(stored_fingerprint(entry["fingerprint"]), fp)
             raise UserError(f"{run_dir} holds results of {v.name!r} made with different settings (they differ in "
                             f"{', '.join(diff[:5])}{' ...' if len(diff) > 5 else ''}); pass --rerun {v.name!r} "
                             f"to discard them, or choose another --output")

@@ -49,7 +49,7 @@ EXPECTED = {
         "tv_spatial": 1e-4, "tv_temporal": 1e-4, "tv_time_axis_ratio": 2.0,
         "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": False,
         "density_activation": "softplus", "feature_pe": 2, "view_pe": 2, "mask_weight": 1e-11, "sampler": None,
-        "occlusion_weight": 0.0,
+        "occlusion_weight": 0.0, "lowpass_lr_scale": 1.0, "highpass_lr_scale": 1.0,
     }),
     "plenoptic": (("hexplane", "darenerf", "darenerf-s"), {
         "max_steps": 100000, "batch_size": 4096,
@@ -62,7 +62,7 @@ EXPECTED = {
         "density_activation": "relu", "feature_pe": 0, "view_pe": 0, "mask_weight": 1e-11,
         "sampler": {"stage_fractions": (0.1, 0.5, 0.4), "isg_gamma_stage1": 0.02, "isg_gamma_stage2": 0.02,
                     "ist_alpha": 0.2, "keyframe_every": 30},
-        "occlusion_weight": 0.0,
+        "occlusion_weight": 0.0, "lowpass_lr_scale": 1.0, "highpass_lr_scale": 1.0,
     }),
     "blender": (("tensorf", "darenerf", "darenerf-s"), {
         "max_steps": 30000, "batch_size": 4096,
@@ -73,7 +73,7 @@ EXPECTED = {
         "l1_density_after_occupancy": 4e-5,
         "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": True,
         "density_activation": "softplus", "feature_pe": 2, "view_pe": 2, "mask_weight": 2.5e-11, "sampler": None,
-        "occlusion_weight": 0.0,
+        "occlusion_weight": 0.0, "lowpass_lr_scale": 1.0, "highpass_lr_scale": 1.0,
     }),
     "llff": (("tensorf", "darenerf", "darenerf-s"), {
         "max_steps": 30000, "batch_size": 4096,
@@ -83,7 +83,7 @@ EXPECTED = {
         "shrink_box": False, "tv_spatial": 1e-2, "tv_temporal": 1e-3, "tv_time_axis_ratio": 1.0,
         "lr_grid": 0.02, "lr_net": 1e-3, "betas": (0.9, 0.99), "lr_decay_ratio": 0.1, "reset_on_upsample": True,
         "density_activation": "relu", "feature_pe": 0, "view_pe": 0, "mask_weight": 2.5e-11, "sampler": None,
-        "occlusion_weight": 0.0,
+        "occlusion_weight": 0.0, "lowpass_lr_scale": 1.0, "highpass_lr_scale": 1.0,
     }),
 }
 
@@ -111,6 +111,7 @@ def _actual(cfg) -> dict:
                                                 "ist_alpha", "keyframe_every")}
                     if isinstance(s, HierarchicalSamplerConfig) else None),
         "occlusion_weight": m.occlusion_weight,
+        "lowpass_lr_scale": cfg.optim.lowpass_lr_scale, "highpass_lr_scale": cfg.optim.highpass_lr_scale,
     }
 
 
@@ -174,3 +175,14 @@ def test_final_plane_sizes_of_dense_and_dtcwt_planes(family, preset, dense, dare
     n = voxels_to_reso(log_schedule(g.init_voxels, g.final_voxels, len(g.upsample_steps))[-1], box)[0]
     assert (n, cfg.model.field.planes.round_size(n)) == (dense, dare)
     assert DensePlaneConfig().round_size(n) == dense
+
+
+@pytest.mark.parametrize("family", list(EXPECTED))
+def test_quick_presets_train_the_wavelet_subbands_at_a_quarter_of_the_grid_rate(family):
+    """DaReNeRF's quick presets scale the oriented subbands' rate by 0.25 in every family (BENCHMARKS.md, "Where
+    DaReNeRF's fitting deficit comes from"); its paper presets and the baselines keep the one rate."""
+    methods, _ = EXPECTED[family]
+    for method in methods:
+        quick = registry.method(method).make_config("quick", _scene(family)).optim
+        assert quick.highpass_lr_scale == (1.0 if method in ("hexplane", "tensorf") else 0.25), method
+        assert quick.lowpass_lr_scale == 1.0

@@ -1,25 +1,14 @@
 """The real-run step-ratio benchmark: its ratios are computed from the training clocks of the two runs' logs."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
-
 
 @pytest.fixture(scope="module")
-def bench():
-    sys.path.insert(0, str(BENCH))
-    try:
-        spec = importlib.util.spec_from_file_location("bench_real_step_ratio", BENCH / "bench_real_step_ratio.py")
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        yield mod
-    finally:
-        sys.path.remove(str(BENCH))
+def bench(load_benchmark):
+    return load_benchmark("bench_real_step_ratio")
 
 
 def _run(tmp: Path, name: str, seconds_per_step, steps=range(50, 1050, 50)) -> Path:

@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from darenerf_plugin import registry
 from darenerf_plugin.configs import serialize
 from darenerf_plugin.data.scene import default_scene_info
+from darenerf_plugin.engine.optim import build_optimizer
 from darenerf_plugin.fields.base import FieldContext
 from darenerf_plugin.planes.dare import DarePlaneConfig, DarePlanes
 from darenerf_plugin.planes.dense import DensePlaneConfig
@@ -133,6 +134,11 @@ def test_darenerf_differs_from_its_baseline_only_in_the_planes(kind, baseline, p
     assert isinstance(dare.model.field.planes, DarePlaneConfig)
     dare.model.field.planes = DensePlaneConfig()
     dare.method_name = base.method_name
+    # the quick presets train the wavelet subbands at a quarter of the grid rate; the paper's one rate otherwise
+    assert dare.optim.highpass_lr_scale == (0.25 if preset == "quick" else 1.0)
+    assert base.optim.highpass_lr_scale == 1.0
+    dare_optim = dataclasses.replace(dare.optim)
+    dare.optim.highpass_lr_scale = base.optim.highpass_lr_scale
     assert serialize.to_dict(dare) == serialize.to_dict(base)
     # and the built fields have exactly the baseline's parameters (same seed -> same tensors)
     ctx = FieldContext(dynamic=kind == "dynamic", num_times=8, grid_reso=(12, 14, 10), time_reso=6)
@@ -144,6 +150,11 @@ def test_darenerf_differs_from_its_baseline_only_in_the_planes(kind, baseline, p
     assert sa.keys() == sb.keys()
     for k in sa:
         assert torch.equal(sa[k], sb[k]), k
+    # ... and the same optimiser groups and rates: dense planes have no subbands for the highpass scale to act on
+    ga = build_optimizer(dare_optim, fa.param_groups()).param_groups
+    gb = build_optimizer(base.optim, fb.param_groups()).param_groups
+    assert [(g["name"], g["lr"], [p.shape for p in g["params"]]) for g in ga] == \
+        [(g["name"], g["lr"], [p.shape for p in g["params"]]) for g in gb]
 
 
 def test_dare_field_starts_equal_to_the_dense_field():

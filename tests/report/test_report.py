@@ -149,6 +149,31 @@ def test_rerun_reuses_finished_results_and_refuses_other_settings(report_run):
     assert {p: p.stat().st_mtime_ns for p in out.rglob("report_entry.json")} == before
 
 
+def test_results_recorded_before_a_config_field_existed_are_reused(report_run, tmp_path):
+    """A report written before a config field was added (its fingerprints lack the field) is reused, not refused
+    as made with different settings; the same entry with a field that really differs is refused, naming it."""
+    import shutil
+
+    scene, out, variants, report = report_run
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    # HexPlane's entry: the field's default is HexPlane's value, as it was for every run before the field existed
+    entry_path = old / "runs" / "hexplane" / "report_entry.json"
+    entry = json.loads(entry_path.read_text())
+    optim = entry["fingerprint"]["config"]["optim"]
+    assert optim.pop("highpass_lr_scale") == 1.0  # as a report written before the field existed
+    entry_path.write_text(json.dumps(entry))
+    again = run_report("compare", "test report", MODES["compare"].summary_columns, scene, old, variants,
+                       settings(), quiet=True, render=False)
+    assert [v["evaluations"] for v in again["variants"]] == [v["evaluations"] for v in report["variants"]]
+    assert all(v["sessions"] == 1 for v in again["variants"])
+    optim["lr_grid"] = 0.5
+    entry_path.write_text(json.dumps(entry))
+    with pytest.raises(UserError, match=r"different settings.*config\.optim\.lr_grid"):
+        run_report("compare", "test report", MODES["compare"].summary_columns, scene, old, variants, settings(),
+                   quiet=True, render=False)
+
+
 def test_an_interrupted_variant_resumes_from_its_last_evaluation(tmp_path_factory, monkeypatch):
     scene = _scene(tmp_path_factory)
     out = tmp_path_factory.mktemp("resume") / "out"

@@ -1,25 +1,12 @@
 """The viewer benchmark's block statistic: a drift of the step time is not counted as the viewer's cost."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
-
 
 @pytest.fixture(scope="module")
-def bench():
-    sys.path.insert(0, str(BENCH))  # bench_viewer imports its sibling benchlib
-    try:
-        spec = importlib.util.spec_from_file_location("bench_viewer", BENCH / "bench_viewer.py")
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        yield mod
-    finally:
-        sys.path.remove(str(BENCH))
+def bench(load_benchmark):
+    return load_benchmark("bench_viewer")
 
 
 def _blocks(n_steps: int, block: int, first: int = 41):
