@@ -28,15 +28,12 @@ from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine.loading import load_run
 from darenerf_plugin.engine.optim import build_optimizer
 from darenerf_plugin.planes.dare import DarePlanes
+from darenerf_plugin.planes.masks import straight_through_mask
 from darenerf_plugin.wavelets import dtcwt_inverse
 
 
-def adam_step(optimizer: torch.optim.Adam, param: Tensor) -> tuple[Tensor, Tensor] | None:
-    """(step, sqrt(v_hat)) of ``param`` from the optimiser state, or None when it has no state."""
-    state = optimizer.state.get(param)
-    if not state:
-        return None
-    group = next(g for g in optimizer.param_groups if any(p is param for p in g["params"]))
+def adam_step(state: dict, group: dict) -> tuple[Tensor, Tensor]:
+    """(step, sqrt(v_hat)) of a parameter from its Adam state and parameter group."""
     b1, b2 = group["betas"]
     t = float(state["step"])
     m_hat = state["exp_avg"] / (1 - b1**t)
@@ -71,8 +68,9 @@ class Band:
                 "coefficients": self.coeffs}
 
 
-def _hard(values: Tensor, logits: Tensor | None) -> Tensor:
-    return values if logits is None else values * (logits >= 0).to(values)
+def _masked(step: Tensor, logits: Tensor | None) -> Tensor:
+    """The step as the decoded plane sees it: DaReNeRF-S's hard mask (forward value) applied."""
+    return step if logits is None else straight_through_mask(step, logits)
 
 
 def plane_steps(run: Path, checkpoint: Path | None = None) -> dict[str, object]:
@@ -89,12 +87,14 @@ def plane_steps(run: Path, checkpoint: Path | None = None) -> dict[str, object]:
     bands: dict[str, Band] = {}
     total = Band()
 
+    group_of = {id(p): g for g in optimizer.param_groups for p in g["params"]}
+
     def account(name: str, p: Tensor) -> Tensor | None:
-        found = adam_step(optimizer, p)
-        if found is None:
+        state = optimizer.state.get(p)
+        if not state:
             return None
-        step, root_v = found
-        group = next(g for g in optimizer.param_groups if any(q is p for q in g["params"]))
+        group = group_of[id(p)]
+        step, root_v = adam_step(state, group)
         bands.setdefault(name, Band()).add_coefficients(step, root_v, group["lr"], group["eps"])
         return step
 
@@ -107,8 +107,8 @@ def plane_steps(run: Path, checkpoint: Path | None = None) -> dict[str, object]:
             for lo, hs, lm, hms in zip(planes.lowpass, planes.highpass, low_masks, high_masks):
                 d_lo = account("lowpass", lo)
                 d_hs = [account("subbands", h) for h in hs]
-                d_lo = torch.zeros_like(lo) if d_lo is None else _hard(d_lo, lm)
-                d_hs = [torch.zeros_like(h) if d is None else _hard(d, m) for h, d, m in zip(hs, d_hs, hms)]
+                d_lo = torch.zeros_like(lo) if d_lo is None else _masked(d_lo, lm)
+                d_hs = [torch.zeros_like(h) if d is None else _masked(d, m) for h, d, m in zip(hs, d_hs, hms)]
                 from_lo = dtcwt_inverse(d_lo, [torch.zeros_like(h) for h in hs], biort=cfg.biort, qshift=cfg.qshift)
                 from_hs = dtcwt_inverse(torch.zeros_like(d_lo), d_hs, biort=cfg.biort, qshift=cfg.qshift)
                 bands["lowpass"].add_decoded(from_lo)

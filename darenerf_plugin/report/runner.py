@@ -534,8 +534,9 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
         fp = fingerprint(v, cfg, settings)
         entry = read_entry(run_dir / ENTRY_FILE)
         wanted = v.name in rerun or slug(v.name) in rerun
-        if entry is not None and not wanted and stored_fingerprint(entry["fingerprint"]) != fp:
-            diff = diff_paths(stored_fingerprint(entry["fingerprint"]), fp)
+        stored = stored_fingerprint(entry["fingerprint"]) if entry is not None else None
+        if stored is not None and not wanted and stored != fp:
+            diff = diff_paths(stored, fp)
             raise UserError(f"{run_dir} holds results of {v.name!r} made with different settings (they differ in "
                             f"{', '.join(diff[:5])}{' ...' if len(diff) > 5 else ''}); pass --rerun {v.name!r} "
                             f"to discard them, or choose another --output")
