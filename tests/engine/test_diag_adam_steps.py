@@ -34,7 +34,7 @@ def _one_step(scene, out, method, *extra):
     for band, ps in grads.items():  # Adam's first step over the rate: |g| / (|g| + eps), where |g| > eps
         g = torch.cat([p.grad.reshape(-1).abs() for p in ps])
         fractions[band] = float((g / (g + eps))[g > eps].mean())
-    return out, float(change.double().pow(2).mean().sqrt()), fractions
+    return out, float(change.detach().double().pow(2).mean().sqrt()), fractions
 
 
 @pytest.mark.parametrize("method", ["darenerf", "hexplane"])
