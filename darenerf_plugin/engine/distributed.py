@@ -120,6 +120,22 @@ def shutdown(info: DistInfo) -> None:
         dist.destroy_process_group()
 
 
+def leave_together(info: DistInfo) -> None:
+    """End a finished run's process group on every rank at once: wait for the others, then leave.
+
+    A rank that destroys its gloo group and exits while a peer still holds the connection (rank 0 writing the
+    final checkpoint, then evaluating) can abort in gloo's threads ("terminate called without an active
+    exception", SIGABRT), which turns a finished run into a failed job. After this no collective is possible.
+    """
+    if not info.enabled or not dist.is_initialized():
+        return
+    try:
+        dist.barrier()
+    except RuntimeError as exc:
+        raise _lost(exc) from None
+    dist.destroy_process_group()
+
+
 def stream_seed(seed: int, stream: int, rank: int, step: int) -> int:
     """Seed of random stream ``stream`` of rank ``rank`` at step ``step`` (well mixed: nearby inputs give unrelated
     streams)."""

@@ -454,6 +454,7 @@ class Trainer:
                     self.save()
         self._check_ranks_agree()
         self.save()
+        ddp.leave_together(self.dist)  # the final evaluation is rank 0's alone: no rank waits in a collective
         if self.dist.is_main:
             final = self.evaluate_psnr(cfg.eval_images)
             if stop:  # a signal during the final evaluation: the final checkpoint is written, stop now
