@@ -4,6 +4,7 @@
 #   1. the CUDA-only tests (DTCWT and autocast on the GPU) and the fast-path tests        (~1 min)
 #   2. the throughput benchmark on CUDA: train / render rays/s per method, step ratio    (~1 min)
 #   3. the plane-sampling backends on CUDA: the embedding_bag fallback against grid_sample (~20 s)
+#      and the host-gather path (images in host memory) with and without the prefetching worker (~1 min)
 #   4. a $BUDGET (default 2m) training of each method with its test PSNR: darenerf, darenerf-s and hexplane on the
 #      bundled twister scene, tensorf on a generated 100x100 static scene (NeRF-synthetic layout)    (~8 min)
 #
@@ -42,6 +43,24 @@ step throughput 150 "$PY" benchmarks/bench_throughput.py --device cuda --section
   --warmup 2 --batch 4096 --json "$OUT/throughput.json"
 step sampling 90 "$PY" benchmarks/bench_sampling.py --device cuda --repeats 7 --backends embedding_bag grid_sample \
   --json "$OUT/sampling.json"
+
+# the host-gather path (images kept in host memory, as for a video too large for the GPU): 400 steps of darenerf
+# with the next batch drawn on a worker thread and copied from pinned memory (prefetch auto), and without it
+for pf in auto off; do
+  step "host_gather_prefetch_$pf" 120 "$BIN/darenerf-train" darenerf --data scenes/twister --preset quick \
+    --device cuda --max-steps 400 --log-every 50 --datamanager.images-on-device off --datamanager.prefetch "$pf" \
+    --output-dir "$OUT/host_gather_$pf"
+done
+"$PY" - "$OUT" <<'EOF' | tee -a "$OUT/summary.txt"
+import json, statistics, sys
+from pathlib import Path
+for pf in ("auto", "off"):
+    f = Path(sys.argv[1]) / f"host_gather_{pf}" / "metrics.jsonl"
+    rates = [json.loads(x).get("rays_per_sec") for x in f.read_text().splitlines()] if f.exists() else []
+    rates = [r for r in rates[2:] if r]  # past the first logged steps (kernel warm-up)
+    print(f"host gather, prefetch {pf}: median {statistics.median(rates):.0f} rays/s" if rates else
+          f"host gather, prefetch {pf}: no measurement")
+EOF
 
 # the trainings: darenerf-report trains each method for the same wall-clock budget and evaluates test PSNR there
 step train_dynamic 600 "$BIN/darenerf-report" --data scenes/twister --output "$OUT/report_twister" \

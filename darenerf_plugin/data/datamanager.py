@@ -8,10 +8,11 @@ pixel whose ray hits the scene box).
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
+import tyro
 from torch import Tensor
 
 from darenerf_plugin.configs.base import InstantiateConfig, builds
@@ -19,7 +20,7 @@ from darenerf_plugin.data.batch import RayBatch
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataparserOutputs
 from darenerf_plugin.data.images import SubsetSource
-from darenerf_plugin.data.samplers import PixelSamplerConfig, SamplerContext, UniformPixelSamplerConfig
+from darenerf_plugin.data.samplers import PixelSamplerConfig, SamplerContext, UniformPixelSamplerConfig, sampler_choices
 from darenerf_plugin.errors import ConfigError
 from darenerf_plugin.kernels.rays import ndc_rays, pixel_rays, ray_box_intersect
 
@@ -32,8 +33,12 @@ class DataManagerConfig(InstantiateConfig):
 
     batch_size: int = 4096
     """Rays per training step (TensoRF / HexPlane / supplementary E: 4096)."""
-    sampler: PixelSamplerConfig = dataclasses.field(default_factory=UniformPixelSamplerConfig)
-    """Which pixels each batch draws (uniform, or ISG/IST importance sampling for video)."""
+    sampler: Annotated[PixelSamplerConfig, tyro.conf.arg(constructor_factory=sampler_choices)] = dataclasses.field(
+        default_factory=UniformPixelSamplerConfig)
+    """Which pixels each batch draws: uniform, or ISG/IST importance sampling for video (the video presets'
+    choice). On the command line a subcommand, ``datamanager.sampler:uniform`` or
+    ``datamanager.sampler:hierarchical``; its flags (``--datamanager.sampler.ist-alpha 0.1``) select the preset's
+    own type without it."""
     background: Background = "auto"
     """Background colour composited behind the rendering: auto = white when the images carry alpha (NeRF-synthetic,
     D-NeRF, as the papers do) and none otherwise; random = a random colour per ray while training."""
@@ -59,6 +64,30 @@ class DataManagerConfig(InstantiateConfig):
     """Keep the training images on the training device as uint8 and gather each batch's pixels there (no host
     gather and copy per step): auto = on CUDA when they take at most half of the free GPU memory; on = always (also
     on CPU, where it gathers from one torch tensor instead of the image source); off = gather on the host."""
+    prefetch: Literal["auto", "on", "off"] = "auto"
+    """Draw the next step's batch (pixel indices, the host gather of their colours, copied to pinned memory on
+    CUDA) on a worker thread while the current step trains, and copy it to the device without blocking: auto = on
+    CUDA when the images stay in host memory (too large for the GPU); on = always (also on CPU, where the worker
+    competes with the step for the cores); off = draw each batch when its step starts. The batches are the same
+    either way (tested bit-identical, resume included)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class HostBatch:
+    """A training batch as drawn on the host (:meth:`DataManager.draw`), before its rays are made on the device.
+
+    Attributes:
+        step: the training step it was drawn for.
+        flat: flat pixel indices (R,) int64 ``image * H * W + row * W + col``.
+        px: their uint8 colours (R, C) gathered on the host (pinned on CUDA), or None when the images are held
+            on the device.
+        background: per-ray background colours (R, 3), or None.
+    """
+
+    step: int
+    flat: Tensor
+    px: Tensor | None
+    background: Tensor | None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,6 +218,11 @@ class DataManager:
         if self.sampler is not None:
             self.sampler.prepare()
             self._upload_images()
+            if self.prefetches():
+                self.notes.append(("batch prefetch", "next batch drawn on a worker thread",
+                                   f"--datamanager.prefetch {self.config.prefetch}"
+                                   + ("; images in host memory: gathered there, copied from pinned memory"
+                                      if self.device.type == "cuda" else "")))
 
     def _upload_images(self) -> None:
         images = self.train.images
@@ -212,6 +246,11 @@ class DataManager:
 
     def seed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
+
+    def prefetches(self) -> bool:
+        """Whether training batches are drawn ahead on a worker thread (``--datamanager.prefetch``)."""
+        want = self.config.prefetch
+        return want == "on" or (want == "auto" and self.device.type == "cuda" and self._resident is None)
 
     def _candidates(self) -> Tensor | None:
         """Flat indices of the training pixels batches may draw (None = all): inside the box and the masks."""
@@ -275,17 +314,38 @@ class DataManager:
     def next_batch(self, step: int, n: int | None = None) -> RayBatch:
         """A training batch of ``n`` rays (default ``batch_size``; under torchrun each rank draws its share) for
         ``step``."""
+        return self.to_device(self.draw(step, n))
+
+    def draw(self, step: int, n: int | None = None) -> HostBatch:
+        """The host half of ``next_batch``: the step's pixel indices, their colours gathered from the images
+        (unless the images are held on the device) and the background. The only part that uses
+        :attr:`generator`, so a worker thread can run it for the next step while this one trains."""
         if self.sampler is None:
             raise RuntimeError("this datamanager was built for evaluation (training=False)")
         flat = self.sampler.sample(self.config.batch_size if n is None else n, step, self.generator)
+        px = None
+        if self._resident is None:
+            h, w = self.train.images.hw
+            img, rem = flat // (h * w), flat % (h * w)
+            got = self.train.images.gather(img.numpy(), (rem // w).numpy(), (rem % w).numpy())
+            # a read-only view (a frame cache opened read-only) is copied: torch warns on non-writable arrays
+            px = torch.from_numpy(got if got.flags.writeable else got.copy())
+            if self.device.type == "cuda":
+                px = px.pin_memory()  # a non-blocking copy in to_device
+        return HostBatch(step, flat, px, self._background(len(flat), training=True))
+
+    def to_device(self, batch: HostBatch) -> RayBatch:
+        """The device half of ``next_batch``: rays and target colours of a drawn batch on the training device."""
+        flat = batch.flat
         h, w = self.train.images.hw
         img, rem = flat // (h * w), flat % (h * w)
         rows, cols = rem // w, rem % w
-        if self._resident is not None:  # the pixels are on the device: send the indices, not the pixels
+        if batch.px is None:  # the pixels are on the device: send the indices, not the pixels
+            assert self._resident is not None
             px = self._resident[flat.to(self.device, non_blocking=True)]
         else:
-            px = self.train.images.gather(img.numpy(), rows.numpy(), cols.numpy())
-        bg = self._background(len(flat), training=True)
+            px = batch.px.to(self.device, non_blocking=True)
+        bg = batch.background
         o, d, t = make_rays(self.train, self.plan, img, rows, cols, self.device)
         return RayBatch(o, d, t, self._targets(px, bg).to(self.device), None if bg is None else bg.to(self.device))
 

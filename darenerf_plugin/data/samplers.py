@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from typing import Annotated, Any, Union
 
 import torch
+import tyro
 from torch import Tensor
 
 from darenerf_plugin.configs.base import InstantiateConfig, builds
@@ -30,6 +32,18 @@ class SamplerContext:
 @dataclasses.dataclass
 class PixelSamplerConfig(InstantiateConfig):
     """Base config of pixel samplers."""
+
+
+def sampler_choices() -> Any:
+    """Every registered pixel sampler (``darenerf.samplers``) as a subcommand of the command line:
+    ``datamanager.sampler:uniform``, ``datamanager.sampler:hierarchical`` (video only) and any a plugin registers.
+    Read when the CLI is built, so a plugin's sampler is a choice as soon as it is installed."""
+    from darenerf_plugin import registry  # lazy: the registry imports plugins, which import this module
+
+    options = [Annotated[cls, tyro.conf.subcommand(name)]
+               for name, cls in registry.load_all("darenerf.samplers").items()
+               if isinstance(cls, type) and issubclass(cls, PixelSamplerConfig)]
+    return Union[tuple(options)] if options else PixelSamplerConfig  # type: ignore[return-value]
 
 
 class PixelSampler(abc.ABC):

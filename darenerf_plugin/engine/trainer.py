@@ -15,6 +15,7 @@ import torch
 
 from darenerf_plugin.configs import serialize
 from darenerf_plugin.configs.checks import check_config
+from darenerf_plugin.data.prefetch import BatchPrefetcher
 from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine import distributed as ddp
 from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
@@ -79,6 +80,11 @@ class Trainer:
         self.datamanager.seed(config.seed + 1)
         self.jitter = torch.Generator(device=self.device).manual_seed(config.seed + 2)
         self.model.set_generator(self.jitter)  # type: ignore[attr-defined]
+        # the next batch drawn on a worker thread while a step trains (--datamanager.prefetch); under torchrun the
+        # worker seeds the data stream of each step it draws
+        self.prefetcher = (BatchPrefetcher(self.datamanager, self.rank_batch, config.max_steps,
+                                           reseed=self._seed_data_stream if self.dist.enabled else None)
+                           if self.datamanager.prefetches() else None)
         ddp.broadcast_parameters(self.dist, self.model)
         # rank 0 alone owns (and locks) the run folder; the others learn its path (the default one holds a timestamp)
         self.lock: FileLock | None = None
@@ -113,6 +119,8 @@ class Trainer:
 
     # ------------------------------------------------------------------------------------------- state
     def _payload(self) -> dict[str, Any]:
+        if self.prefetcher is not None:  # the data stream as it was before the next untrained step's batch
+            self.prefetcher.rewind()
         return {
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -218,10 +226,15 @@ class Trainer:
         return bool(torch.isfinite(torch.stack(norms)).all())
 
     def _seed_rank_streams(self) -> None:
-        """Under torchrun: this rank's ray draws and jitter at this step (see distributed.stream_seed)."""
-        r, s, seed = self.dist.rank, self.step, self.config.seed
-        self.datamanager.generator.manual_seed(ddp.stream_seed(seed, ddp.DATA_STREAM, r, s))
-        self.jitter.manual_seed(ddp.stream_seed(seed, ddp.JITTER_STREAM, r, s))
+        """Under torchrun: this rank's ray draws and jitter at this step (see distributed.stream_seed); with a
+        prefetcher the draws are seeded by its worker, per step it draws."""
+        if self.prefetcher is None:
+            self._seed_data_stream(self.step)
+        self.jitter.manual_seed(ddp.stream_seed(self.config.seed, ddp.JITTER_STREAM, self.dist.rank, self.step))
+
+    def _seed_data_stream(self, step: int) -> None:
+        self.datamanager.generator.manual_seed(ddp.stream_seed(self.config.seed, ddp.DATA_STREAM, self.dist.rank,
+                                                               step))
 
     def train_step(self) -> dict[str, float] | None:
         """One optimisation step; returns its scalars, or None if it was skipped as non-finite."""
@@ -238,7 +251,8 @@ class Trainer:
         set_lr(self.optimizer, scale)
         if self.dist.enabled:
             self._seed_rank_streams()
-        batch = self.datamanager.next_batch(self.step, self.rank_batch)
+        batch = (self.prefetcher.get(self.step) if self.prefetcher is not None
+                 else self.datamanager.next_batch(self.step, self.rank_batch))
         self.optimizer.zero_grad(set_to_none=True)
         losses, num_samples, ok = self._forward_backward(batch, scale)
         if self.dist.enabled:
@@ -334,6 +348,8 @@ class Trainer:
         """Mean PSNR over ``n_images`` evenly spaced test images (all when None); None without test images or
         when a render is not finite (logged as an event, never averaged away)."""
         dm = self.datamanager
+        if self.prefetcher is not None:  # no worker reading the images while the test views render
+            self.prefetcher.rewind()
         ids = evenly_spaced(dm.num_eval_images(), n_images)
         if not ids:
             return None
@@ -372,6 +388,8 @@ class Trainer:
                 except ddp.RankLost as exc:
                     raise self._rank_lost(exc) from None
         finally:
+            if self.prefetcher is not None:
+                self.prefetcher.close()
             ddp.shutdown(self.dist)
             if self.lock is not None:
                 self.lock.release()

@@ -198,3 +198,15 @@ def test_killed_rank_stops_the_run_with_a_checkpoint_and_resume_finishes_identic
     a, b = final_model(two_rank_run), final_model(run)
     for k in a:
         assert torch.equal(a[k], b[k]), f"{k} differs from the uninterrupted run"
+
+
+def test_batches_drawn_ahead_on_a_worker_train_the_same_two_rank_run(scene, two_rank_run, tmp_path):
+    # each rank's worker seeds its data stream per step as the main thread would: bit-identical parameters
+    out = tmp_path / "prefetch"
+    proc = subprocess.run(torchrun(2, scene, out, extra=["--datamanager.prefetch", "on"]), capture_output=True,
+                          text=True, timeout=TIMEOUT, env=_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got, ref = final_model(out), final_model(two_rank_run)
+    assert got.keys() == ref.keys()
+    for k in ref:
+        assert torch.equal(got[k], ref[k]), k
