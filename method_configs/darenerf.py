@@ -18,9 +18,11 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # The quick preset's lambda_m. With Adam (eps 1e-8) a logit that the data barely moves drifts by about
 # lr * lambda / (lambda + eps) per step: at 1e-11 that is 1e-3 lr, so in a few thousand steps no logit falls from
 # its initial +1 to below 0 and nothing is pruned (measured: kept fraction 1.0 after 300 steps on twister). At
-# 1e-9 it is ~0.09 lr, enough to prune such coefficients within a quick run; 2e-8 pruned to 2.4 % kept and cost
-# 1.4 dB (BENCHMARKS.md, export section).
-QUICK_MASK_WEIGHT = 1e-9
+# 5e-10 it is ~0.05 lr, enough to prune such coefficients within a quick run: at step 1000 twister keeps 3.3 % and
+# pinwheel 2.7 % of the coefficients, model files of 0.54 % / 0.44 % of the dense planes, -0.07 / +0.29 dB against
+# DaReNeRF; 1e-9 pruned further (1.6 % / 1.0 % kept) for -0.27 / +0.09 dB, and -0.38 dB in another twister run
+# (BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight").
+QUICK_MASK_WEIGHT = 5e-10
 # Learning-rate scale of the wavelet subbands in DaReNeRF's quick presets (--optim.highpass-lr-scale; the only
 # setting besides the planes in which DaReNeRF differs from its baseline, and one dense planes have no parameters
 # for). At the planes' rate, Adam's steps on the 12 subband maps move the decoded planes further than the lowpass
