@@ -138,6 +138,19 @@ def load_all(group: str) -> dict[str, Any]:
     return out
 
 
+def subcommand_choices(group: str, base: type) -> Any:
+    """Every registered config class of ``group`` that subclasses ``base``, as a union of tyro subcommands named
+    by their entry points (``base`` itself when none loads). Used as a field's ``constructor_factory``, so it is
+    read when the CLI is built and a plugin's class is a choice as soon as it is installed."""
+    from typing import Annotated, Union
+
+    import tyro
+
+    options = [Annotated[cls, tyro.conf.subcommand(name)] for name, cls in load_all(group).items()
+               if isinstance(cls, type) and issubclass(cls, base)]
+    return Union[tuple(options)] if options else base
+
+
 def methods() -> dict[str, MethodSpecification]:
     """All loadable methods, keyed by name."""
     return {k: v for k, v in load_all(METHOD_GROUP).items() if _check_type(METHOD_GROUP, k, v, MethodSpecification)}

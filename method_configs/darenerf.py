@@ -21,8 +21,9 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # 5e-10 it is ~0.05 lr, enough to prune such coefficients within a quick run: at step 1000 twister keeps 3.3 % and
 # pinwheel 2.7 % of the coefficients, model files of 0.54 % / 0.44 % of the dense planes, -0.07 / +0.29 dB against
 # DaReNeRF; 1e-9 pruned further (1.6 % / 1.0 % kept) for -0.27 / +0.09 dB, and -0.38 dB in another twister run
-# (BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight").
-QUICK_MASK_WEIGHT = 5e-10
+# (BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight"). Both scenes are dynamic; static scenes keep 1e-9,
+# where the smaller weight is unmeasured.
+QUICK_MASK_WEIGHT = {"dynamic": 5e-10, "static": 1e-9}
 # Learning-rate scale of the wavelet subbands in DaReNeRF's quick presets (--optim.highpass-lr-scale; the only
 # setting besides the planes in which DaReNeRF differs from its baseline, and one dense planes have no parameters
 # for). At the planes' rate, Adam's steps on the 12 subband maps move the decoded planes further than the lowpass
@@ -37,7 +38,7 @@ QUICK_HIGHPASS_LR_SCALE = 0.25
 def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg = (hexplane_config if scene.dynamic else tensorf_config)(preset, scene)
     cfg.method_name = "darenerf-s" if masks else "darenerf"
-    weight = QUICK_MASK_WEIGHT if preset == "quick" else MASK_WEIGHT[scene.kind]
+    weight = (QUICK_MASK_WEIGHT if preset == "quick" else MASK_WEIGHT)[scene.kind]
     cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=weight)  # type: ignore[attr-defined]
     if preset == "quick":
         cfg.optim.highpass_lr_scale = QUICK_HIGHPASS_LR_SCALE

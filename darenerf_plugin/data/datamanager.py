@@ -77,15 +77,17 @@ class HostBatch:
     """A training batch as drawn on the host (:meth:`DataManager.draw`), before its rays are made on the device.
 
     Attributes:
-        step: the training step it was drawn for.
         flat: flat pixel indices (R,) int64 ``image * H * W + row * W + col``.
+        img, rows, cols: the same pixels as (image, row, column) indices (R,) int64.
         px: their uint8 colours (R, C) gathered on the host (pinned on CUDA), or None when the images are held
             on the device.
         background: per-ray background colours (R, 3), or None.
     """
 
-    step: int
     flat: Tensor
+    img: Tensor
+    rows: Tensor
+    cols: Tensor
     px: Tensor | None
     background: Tensor | None
 
@@ -323,30 +325,27 @@ class DataManager:
         if self.sampler is None:
             raise RuntimeError("this datamanager was built for evaluation (training=False)")
         flat = self.sampler.sample(self.config.batch_size if n is None else n, step, self.generator)
+        h, w = self.train.images.hw
+        img, rem = flat // (h * w), flat % (h * w)
+        rows, cols = rem // w, rem % w
         px = None
         if self._resident is None:
-            h, w = self.train.images.hw
-            img, rem = flat // (h * w), flat % (h * w)
-            got = self.train.images.gather(img.numpy(), (rem // w).numpy(), (rem % w).numpy())
+            got = self.train.images.gather(img.numpy(), rows.numpy(), cols.numpy())
             # a read-only view (a frame cache opened read-only) is copied: torch warns on non-writable arrays
             px = torch.from_numpy(got if got.flags.writeable else got.copy())
             if self.device.type == "cuda":
                 px = px.pin_memory()  # a non-blocking copy in to_device
-        return HostBatch(step, flat, px, self._background(len(flat), training=True))
+        return HostBatch(flat, img, rows, cols, px, self._background(len(flat), training=True))
 
     def to_device(self, batch: HostBatch) -> RayBatch:
         """The device half of ``next_batch``: rays and target colours of a drawn batch on the training device."""
-        flat = batch.flat
-        h, w = self.train.images.hw
-        img, rem = flat // (h * w), flat % (h * w)
-        rows, cols = rem // w, rem % w
         if batch.px is None:  # the pixels are on the device: send the indices, not the pixels
             assert self._resident is not None
-            px = self._resident[flat.to(self.device, non_blocking=True)]
+            px = self._resident[batch.flat.to(self.device, non_blocking=True)]
         else:
             px = batch.px.to(self.device, non_blocking=True)
         bg = batch.background
-        o, d, t = make_rays(self.train, self.plan, img, rows, cols, self.device)
+        o, d, t = make_rays(self.train, self.plan, batch.img, batch.rows, batch.cols, self.device)
         return RayBatch(o, d, t, self._targets(px, bg).to(self.device), None if bg is None else bg.to(self.device))
 
     def num_eval_images(self) -> int:

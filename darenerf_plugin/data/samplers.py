@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-from typing import Annotated, Any, Union
+from typing import Any
 
 import torch
-import tyro
 from torch import Tensor
 
 from darenerf_plugin.configs.base import InstantiateConfig, builds
@@ -40,10 +39,7 @@ def sampler_choices() -> Any:
     Read when the CLI is built, so a plugin's sampler is a choice as soon as it is installed."""
     from darenerf_plugin import registry  # lazy: the registry imports plugins, which import this module
 
-    options = [Annotated[cls, tyro.conf.subcommand(name)]
-               for name, cls in registry.load_all("darenerf.samplers").items()
-               if isinstance(cls, type) and issubclass(cls, PixelSamplerConfig)]
-    return Union[tuple(options)] if options else PixelSamplerConfig  # type: ignore[return-value]
+    return registry.subcommand_choices("darenerf.samplers", PixelSamplerConfig)
 
 
 class PixelSampler(abc.ABC):

@@ -25,7 +25,7 @@ signal has no 2-D wavelet transform; DaReNeRF's static variant keeps TensoRF's l
 
 import dataclasses
 from collections.abc import Iterator
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import torch
 import tyro
@@ -53,10 +53,7 @@ def plane_choices() -> Any:
     built, so a plugin's plane type is a choice as soon as it is installed."""
     from darenerf_plugin import registry  # lazy: the registry imports plugins, which import this module
 
-    options = [Annotated[cls, tyro.conf.subcommand(name)]
-               for name, cls in registry.load_all("darenerf.planes").items()
-               if isinstance(cls, type) and issubclass(cls, PlaneParamConfig)]
-    return Union[tuple(options)] if options else PlaneParamConfig  # type: ignore[return-value]
+    return registry.subcommand_choices("darenerf.planes", PlaneParamConfig)
 
 
 @dataclasses.dataclass

@@ -177,7 +177,7 @@ def test_dare_field_starts_equal_to_the_dense_field():
 
 
 @pytest.mark.parametrize("preset,kind,weight", [("paper", "dynamic", 1e-11), ("paper", "static", 2.5e-11),
-                                                 ("quick", "dynamic", 5e-10), ("quick", "static", 5e-10)])
+                                                 ("quick", "dynamic", 5e-10), ("quick", "static", 1e-9)])
 def test_darenerf_s_mask_weight_per_preset(preset, kind, weight):
     """Supplementary E.1 / table S6 in the paper preset; the quick preset's larger weight (see QUICK_MASK_WEIGHT)."""
     planes = registry.method("darenerf-s").make_config(preset, default_scene_info(kind)).model.field.planes
