@@ -6,9 +6,12 @@ Shows where the video path goes wrong on a rig:
   frustum between its own near/far bounds; how much of each frustum lies inside the box; a top (x-z) and side
   (y-z) view with the box, the frusta, the camera centres and, for a run, the occupancy grid's footprint;
 * **importance weights**: the ISG and IST weights of the run's (or the quick preset's) hierarchical sampler as
-  images, per training camera at three frames, and each camera's / frame's share of the draws per stage;
+  images, per training camera at three frames, each camera's / frame's share of the draws per stage, and the
+  share of the draws on the still pixels (within ``--moving-threshold`` of their camera's temporal median);
 * **a run** (``--run``): per-camera training PSNR (``--train-frames`` frames each), per-frame test PSNR (every
-  test frame), and ground truth / render / error / expected depth / accumulation images of the test camera.
+  test frame), the test PSNR of the moving and of the static pixels apart (a pixel of a test frame is moving where
+  it leaves the test clip's temporal median by more than ``--moving-threshold``), the mean error over the test
+  frames as an image, and ground truth / render / error / expected depth / accumulation images of the test camera.
 
 Writes ``summary.json`` and PNG figures into ``--output`` and prints a short table.
 
@@ -127,8 +130,10 @@ def plot_geometry(path: Path, data, names, bounds, plan, occupancy=None) -> None
 
 
 # ------------------------------------------------------------------------------------------------ weights
-def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: list[str]) -> dict:
-    """ISG (stage-2 gamma) and IST weights per training camera at frames 0, T/2, T-1; shares per camera / frame."""
+def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: list[str],
+                   still_threshold: float = 0.01) -> dict:
+    """ISG (stage-2 gamma) and IST weights per training camera at frames 0, T/2, T-1; shares per camera / frame,
+    and the share of the draws that land on still pixels (within ``still_threshold`` of their camera's median)."""
     import imageio.v3 as iio
 
     src = train.images
@@ -138,7 +143,10 @@ def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: 
               "ist": build_table(cams, "ist", {"alpha": sampler.ist_alpha, "shift": sampler.ist_shift}, 1, budget)}
     t_count = src.frames_per_camera
     picks = sorted({0, t_count // 2, t_count - 1})
-    summary = {}
+    still = [~moving_mask(torch.from_numpy(np.asarray(cam.array()[..., :3], dtype=np.float32) / 255),
+                          still_threshold).numpy() for cam in cams]
+    summary = {"still_pixel_share": round(float(np.mean([m.mean() for m in still])), 4),
+               "still_threshold": still_threshold}
     for kind, table in tables.items():
         tiles = []
         for c in range(len(cams)):
@@ -158,6 +166,8 @@ def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: 
                          "frame_share_min_max": [round(float(share_frame.min()), 4),
                                                  round(float(share_frame.max()), 4)],
                          "top5pct_pixels_share_first_camera": round(top5, 4),
+                         "still_pixels_draw_share": round(float(sum(table.weights(c)[m].sum() for c, m in
+                                                                    enumerate(still)) / table.frame_totals.sum()), 4),
                          "image": f"weights_{kind}.png (rows: cameras; columns: frames {picks}; each row scaled "
                                   "to its camera's maximum)"}
     return summary
@@ -175,7 +185,24 @@ def colormap(x: torch.Tensor, lo: float, hi: float) -> np.ndarray:
     return (colormaps["turbo"](v)[..., :3] * 255).astype(np.uint8)
 
 
-def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, chunk: int) -> tuple[dict, object]:
+def moving_mask(frames: torch.Tensor, threshold: float) -> torch.Tensor:
+    """(T, H, W) bool: where frame t of one fixed camera's clip (T, H, W, 3) leaves the clip's per-pixel temporal
+    (lower) median by more than ``threshold``, averaged over RGB: the content that moves in that frame."""
+    t = frames.shape[0]
+    median = frames.sort(dim=0).values[(t - 1) // 2]
+    return (frames - median).abs().mean(-1) > threshold
+
+
+def region_psnr(sq_err: torch.Tensor, mask: torch.Tensor) -> dict:
+    """PSNR of the pixels inside ``mask`` and of those outside it, from per-pixel squared errors (mean over RGB)
+    of the same shape as the mask; a region without pixels gets None."""
+    def one(sel: torch.Tensor):
+        return round(float(-10 * torch.log10(sq_err[sel].mean())), 2) if bool(sel.any()) else None
+    return {"moving": one(mask), "static": one(~mask), "moving_share": round(float(mask.float().mean()), 4)}
+
+
+def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, chunk: int,
+                    moving_threshold: float = 0.01) -> tuple[dict, object]:
     import imageio.v3 as iio
 
     from darenerf_plugin.engine.loading import load_run
@@ -203,7 +230,7 @@ def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, ch
         result["train_psnr_per_camera"] = per_cam
         result["train_frames"] = picks
         test = dm.test
-        frames, rows = [], []
+        frames, rows, errs, done = [], [], [], []
         t_test = test.images.frames_per_camera
         show = sorted({0, t_test // 2, t_test - 1})
         for i in range(len(test.images)):
@@ -211,8 +238,21 @@ def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, ch
                 continue
             pred, gt, depth, acc = render(test, i)
             frames.append(round(float(psnr(pred, gt)), 2))
+            errs.append(((pred - gt) ** 2).mean(-1))
+            done.append(i)
             if i % t_test in show:
                 rows.append((pred, gt, depth, acc))
+        # moving vs static pixels, per test camera clip (its ground truth alone decides)
+        gts = torch.stack([dm.eval_image(i, data=test)[1] for i in range(len(test.images))])
+        moving = torch.cat([moving_mask(gts[c:c + t_test], moving_threshold)
+                            for c in range(0, len(gts), t_test)])[done]
+        sq = torch.stack(errs)
+        result["test_psnr_by_region"] = {**region_psnr(sq, moving), "threshold": moving_threshold}
+        mean_err = sq.mean(0).sqrt()
+        iio.imwrite(out / "test_error_mean.png", to_u8((mean_err / mean_err.quantile(0.99).clamp(min=1e-8))
+                                                       .clamp(0, 1)[..., None].expand(-1, -1, 3)))
+        result["test_error_image"] = ("test_error_mean.png (root mean squared error over the test frames, "
+                                      "white = its 99th percentile)")
         names_done = [n for i, n in enumerate(test.image_names) if not (i % t_test % test_every) or i % t_test in show]
         result["test_psnr_per_frame"] = dict(zip(names_done, frames))
         result["test_psnr_mean"] = round(float(np.mean(frames)), 2)
@@ -263,6 +303,10 @@ def main() -> None:
     ap.add_argument("--output", type=Path, required=True)
     ap.add_argument("--train-frames", type=int, default=3, help="frames per training camera for their PSNR")
     ap.add_argument("--test-every", type=int, default=1, help="test PSNR of every N-th test frame (1 = all)")
+    ap.add_argument("--moving-threshold", type=float, default=0.01,
+                    help="a pixel is moving where it leaves its clip's temporal median by more than this "
+                         "(mean over RGB, colours in [0, 1]): the test PSNR is also given for the moving and the "
+                         "static pixels apart, and the ISG / IST weights' share of the draws on the still ones")
     ap.add_argument("--no-weights", action="store_true", help="skip the ISG / IST figures")
     ap.add_argument("--chunk", type=int, default=8192)
     ap.add_argument("--threads", type=int, default=1)
@@ -275,7 +319,8 @@ def main() -> None:
     summary: dict = {}
     occupancy = None
     if args.run is not None:
-        res, loaded = run_diagnostics(out, args.run, args.train_frames, args.test_every, args.chunk)
+        res, loaded = run_diagnostics(out, args.run, args.train_frames, args.test_every, args.chunk,
+                                       args.moving_threshold)
         summary.update(res)
         dm = loaded.pipeline.datamanager
         train, plan, cfg = dm.train, dm.plan, loaded.config
@@ -311,7 +356,7 @@ def main() -> None:
     summary["cameras"] = cams
     plot_geometry(out / "geometry.png", train, names, bounds, plan, occupancy)
     if isinstance(sampler, HierarchicalSamplerConfig) and not args.no_weights:
-        summary["weights"] = weight_figures(out, train, sampler, names)
+        summary["weights"] = weight_figures(out, train, sampler, names, args.moving_threshold)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"ray space {'NDC' if plan.ndc else 'world'}; box {np.round(plan.box, 3).tolist()}; "
           f"near/far {plan.near:.3g}/{plan.far:.3g}")
@@ -325,12 +370,19 @@ def main() -> None:
         vals = list(summary["test_psnr_per_frame"].values())
         print(f"  test PSNR mean {summary['test_psnr_mean']:.2f}, per frame min {min(vals):.2f} max {max(vals):.2f}; "
               f"depth 5/50/95 % {summary['test_depth_5_50_95']}, accumulation {summary['test_accumulation_mean']}")
+        r = summary["test_psnr_by_region"]
+        print(f"  test PSNR of moving pixels {r['moving']} ({r['moving_share']:.1%} of them), static {r['static']}")
     if "occupancy_culling" in summary:
         print(f"  occupancy now: {summary['occupancy_culling']}")
     if "weights" in summary:
+        print(f"  still pixels (within {summary['weights']['still_threshold']} of their median): "
+              f"{summary['weights']['still_pixel_share']:.1%} of the training pixels")
         for kind, w in summary["weights"].items():
+            if not isinstance(w, dict):
+                continue
             print(f"  {kind}: camera share {w['camera_share']}, frame share {w['frame_share_min_max']}, "
-                  f"top 5 % pixels {w['top5pct_pixels_share_first_camera']:.1%} of the first training camera's weight")
+                  f"top 5 % pixels {w['top5pct_pixels_share_first_camera']:.1%} of the first training camera's weight, "
+                  f"{w['still_pixels_draw_share']:.1%} of the draws on still pixels")
     print(f"figures and summary.json in {out}")
 
 

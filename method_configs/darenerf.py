@@ -21,8 +21,8 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # 5e-10 it is ~0.05 lr, enough to prune such coefficients within a quick run: at step 1000 twister keeps 3.3 % and
 # pinwheel 2.7 % of the coefficients, model files of 0.54 % / 0.44 % of the dense planes, -0.07 / +0.29 dB against
 # DaReNeRF; 1e-9 pruned further (1.6 % / 1.0 % kept) for -0.27 / +0.09 dB, and -0.38 dB in another twister run
-# (BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight"). Both scenes are dynamic; static scenes keep 1e-9,
-# where the smaller weight is unmeasured.
+# (BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight"). Static scenes keep 1e-9: on toys 5e-10 had pruned
+# nothing by step 1000 (99.9 % kept, a file of 6.8 % of the dense planes), 1e-9 kept 2.5 % (0.54 %) for +0.32 dB.
 QUICK_MASK_WEIGHT = {"dynamic": 5e-10, "static": 1e-9}
 # Learning-rate scale of the wavelet subbands in DaReNeRF's quick presets (--optim.highpass-lr-scale; the only
 # setting besides the planes in which DaReNeRF differs from its baseline, and one dense planes have no parameters

@@ -367,6 +367,11 @@ class HierarchicalSamplerConfig(PixelSamplerConfig):
     weight_block: int = 1
     """Store one weight per block x block pixels (the block's sum) and draw uniformly inside the chosen block;
     1 = per-pixel weights. K-Planes' recipe amounts to 2 at the 2x training resolution."""
+    uniform_fraction: float = 0.0
+    """Share of each batch drawn uniformly over the stage's frames and pixels instead of by weight: the sampling
+    density becomes (1 - f) * weights + f * uniform, a floor that keeps the parts of the scene that never move in
+    view of the training rays. 0 = by weight alone (DyNeRF, HexPlane, K-Planes); 0.25 lowered both DaReNeRF and
+    HexPlane on the kitchen video (BENCHMARKS.md, "Where DaReNeRF's fitting deficit comes from")."""
     chunk_megabytes: int = 64
     """Memory budget of one tile of frames while computing the median and IST."""
 
@@ -396,6 +401,8 @@ class HierarchicalSampler(PixelSampler):
                 raise ConfigError(f"--datamanager.sampler.{name.replace('_', '-')} must be > 0")
         if not 0 <= c.ist_alpha <= 1:
             raise ConfigError(f"--datamanager.sampler.ist-alpha must be in [0, 1], got {c.ist_alpha}")
+        if not 0 <= c.uniform_fraction <= 1:
+            raise ConfigError(f"--datamanager.sampler.uniform-fraction must be in [0, 1], got {c.uniform_fraction}")
         for name in ("ist_shift", "keyframe_every", "weight_block", "chunk_megabytes"):
             if getattr(c, name) < 1:
                 raise ConfigError(f"--datamanager.sampler.{name.replace('_', '-')} must be >= 1")
@@ -410,7 +417,8 @@ class HierarchicalSampler(PixelSampler):
         self.boundaries = (int(round(f[0] * m)), int(round((f[0] + f[1]) * m)))
         self.stages: list[tuple[WeightTable, np.ndarray | None] | None] = [None, None, None]
         self._frame_cdf: list[np.ndarray | None] = [None, None, None]
-        self._uniform: list[Tensor | None] = [None, None, None]
+        self._allowed: list[Tensor | None] = [None, None, None]
+        self._uniform: list[bool] = [False, False, False]
         self._prepared = False
 
     def prepare(self) -> None:
@@ -445,7 +453,8 @@ class HierarchicalSampler(PixelSampler):
             self._frame_cdf[s] = np.cumsum(totals)
             # e.g. a perfectly static clip under ISG (no pixel differs from the median): fall back to uniform
             allowed = np.arange(len(totals)) if mask is None else np.nonzero(mask)[0]
-            self._uniform[s] = None if totals.sum() > 0 else torch.from_numpy(allowed)
+            self._allowed[s] = torch.from_numpy(allowed)
+            self._uniform[s] = not totals.sum() > 0
         self._prepared = True
 
     def stage(self, step: int) -> int:
@@ -455,16 +464,31 @@ class HierarchicalSampler(PixelSampler):
     def sample(self, n: int, step: int, generator: torch.Generator) -> Tensor:
         self.prepare()
         s = self.stage(step)
+        if self._uniform[s]:  # the stage has no weight at all: uniform over its frames
+            return self._uniform_pixels(n, s, generator)
+        k = int(round(self.config.uniform_fraction * n))
+        if k == 0:  # by weight alone (with f = 0 the random stream is the same as without the option)
+            return self._weighted_pixels(n, s, generator)
+        parts = [self._weighted_pixels(n - k, s, generator)] if k < n else []
+        return torch.cat(parts + [self._uniform_pixels(k, s, generator)])
+
+    def _uniform_pixels(self, n: int, s: int, generator: torch.Generator) -> Tensor:
+        """n flat indices uniform over the frames stage s may draw (keyframes in stage 1) and their pixels."""
+        allowed = self._allowed[s]
+        assert allowed is not None
+        h, w = self.hw
+        u = torch.rand(n, 3, generator=generator, dtype=torch.float64)
+        frame = allowed[(u[:, 0] * len(allowed)).long().clamp(max=len(allowed) - 1)]
+        rows, cols = (u[:, 1] * h).long().clamp(max=h - 1), (u[:, 2] * w).long().clamp(max=w - 1)
+        return frame * (h * w) + rows * w + cols
+
+    def _weighted_pixels(self, n: int, s: int, generator: torch.Generator) -> Tensor:
+        """n flat indices drawn by stage s's weights (frame, then row, then column)."""
         stage = self.stages[s]
         assert stage is not None
         table = stage[0]
         h, w = self.hw
         u = torch.rand(n, 3, generator=generator, dtype=torch.float64)
-        if self._uniform[s] is not None:  # the stage has no weight at all: uniform over its frames
-            allowed = self._uniform[s]
-            frame = allowed[(u[:, 0] * len(allowed)).long().clamp(max=len(allowed) - 1)]
-            rows, cols = (u[:, 1] * h).long().clamp(max=h - 1), (u[:, 2] * w).long().clamp(max=w - 1)
-            return frame * (h * w) + rows * w + cols
         cdf = self._frame_cdf[s]
         assert cdf is not None
         u = u.numpy()
@@ -499,4 +523,5 @@ class HierarchicalSampler(PixelSampler):
         return (f"hierarchical: ISG gamma {c.isg_gamma_stage1} on keyframes (every {c.keyframe_every}) "
                 f"steps 0-{b0 - 1}, "
                 f"ISG gamma {c.isg_gamma_stage2} steps {b0}-{b1 - 1}, IST alpha {c.ist_alpha} (+-{c.ist_shift} frames) "
-                f"steps {b1}-{m - 1}; weights per {c.weight_block}x{c.weight_block} block")
+                f"steps {b1}-{m - 1}; weights per {c.weight_block}x{c.weight_block} block"
+                + (f"; {c.uniform_fraction:g} of each batch uniform" if c.uniform_fraction > 0 else ""))

@@ -198,6 +198,29 @@ def test_sampled_pixels_follow_the_stage_distribution(tmp_path, stage_step):
         assert set(frames.tolist()) <= {0, 3}
 
 
+@pytest.mark.parametrize("stage_step", [0, 300])
+def test_uniform_fraction_mixes_a_uniform_floor_into_the_weights(tmp_path, stage_step):
+    src = synthetic_source(tmp_path, two_cameras())
+    f, n = 0.3, 400_000
+    s = sampler(src, keyframe_every=3, uniform_fraction=f)
+    idx = s.sample(n, stage_step, torch.Generator().manual_seed(4)).numpy()
+    assert len(idx) == n
+    table, mask = s.stages[s.stage(stage_step)]
+    frames = np.ones(2 * 6) if mask is None else mask.astype(np.float64)  # stage 1: keyframes only
+    uniform = np.repeat(frames / frames.sum() / (6 * 8), 6 * 8)
+    probs = (1 - f) * expected_pixel_probs(table, mask) + f * uniform
+    counts = np.bincount(idx, minlength=len(probs))
+    assert counts[probs == 0].sum() == 0  # still no non-keyframe in stage 1
+    assert chi_square_ok(counts, probs)
+    # ISG leaves the pixels that never leave the median undrawn; the floor reaches them in the share f
+    undrawn = expected_pixel_probs(table, mask) == 0
+    assert counts[undrawn & (probs > 0)].sum() / n == pytest.approx(f * uniform[undrawn].sum(), rel=0.05)
+    # f = 0 is the sampler without the option, draw for draw
+    a = sampler(src, keyframe_every=3).sample(1000, stage_step, torch.Generator().manual_seed(5))
+    b = sampler(src, keyframe_every=3, uniform_fraction=0.0).sample(1000, stage_step, torch.Generator().manual_seed(5))
+    assert torch.equal(a, b)
+
+
 def test_block_sampling_draws_uniformly_inside_blocks(tmp_path):
     clips = two_cameras(h=6, w=7)  # a partial block column at the right edge
     s = sampler(synthetic_source(tmp_path, clips), weight_block=2)
@@ -238,6 +261,8 @@ def test_invalid_configs_and_non_video_data(tmp_path):
         sampler(src, stage_fractions=(0.5, 0.5, 0.5))
     with pytest.raises(ConfigError, match="ist-alpha"):
         sampler(src, ist_alpha=2.0)
+    with pytest.raises(ConfigError, match="uniform-fraction"):
+        sampler(src, uniform_fraction=1.5)
     from darenerf_plugin.data.images import ArraySource
 
     with pytest.raises(ConfigError, match="multi-view video"):
