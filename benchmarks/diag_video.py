@@ -143,9 +143,19 @@ def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: 
               "ist": build_table(cams, "ist", {"alpha": sampler.ist_alpha, "shift": sampler.ist_shift}, 1, budget)}
     t_count = src.frames_per_camera
     picks = sorted({0, t_count // 2, t_count - 1})
-    still = [~moving_mask(torch.from_numpy(np.asarray(cam.array()[..., :3], dtype=np.float32) / 255),
-                          still_threshold).numpy() for cam in cams]
-    summary = {"still_pixel_share": round(float(np.mean([m.mean() for m in still])), 4),
+    # still pixels of every training frame (frame by frame against the camera's median: bounded memory)
+    medians = [lower_median(cam.array()) for cam in cams]
+    still_count, still_mass = 0, {kind: 0.0 for kind in tables}
+    for c, cam in enumerate(cams):
+        clip = cam.array()
+        for t in range(t_count):
+            still = ~moving_pixels(clip[t], medians[c], still_threshold)
+            still_count += int(still.sum())
+            for kind, table in tables.items():
+                w = np.diff(np.asarray(table.row_cum[c][t], dtype=np.float64), axis=-1, prepend=0.0)
+                still_mass[kind] += float(w[still].sum())
+    h, w_ = src.hw
+    summary = {"still_pixel_share": round(still_count / (len(cams) * t_count * h * w_), 4),
                "still_threshold": still_threshold}
     for kind, table in tables.items():
         tiles = []
@@ -166,8 +176,7 @@ def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: 
                          "frame_share_min_max": [round(float(share_frame.min()), 4),
                                                  round(float(share_frame.max()), 4)],
                          "top5pct_pixels_share_first_camera": round(top5, 4),
-                         "still_pixels_draw_share": round(float(sum(table.weights(c)[m].sum() for c, m in
-                                                                    enumerate(still)) / table.frame_totals.sum()), 4),
+                         "still_pixels_draw_share": round(still_mass[kind] / float(table.frame_totals.sum()), 4),
                          "image": f"weights_{kind}.png (rows: cameras; columns: frames {picks}; each row scaled "
                                   "to its camera's maximum)"}
     return summary
@@ -185,20 +194,56 @@ def colormap(x: torch.Tensor, lo: float, hi: float) -> np.ndarray:
     return (colormaps["turbo"](v)[..., :3] * 255).astype(np.uint8)
 
 
-def moving_mask(frames: torch.Tensor, threshold: float) -> torch.Tensor:
-    """(T, H, W) bool: where frame t of one fixed camera's clip (T, H, W, 3) leaves the clip's per-pixel temporal
-    (lower) median by more than ``threshold``, averaged over RGB: the content that moves in that frame."""
-    t = frames.shape[0]
-    median = frames.sort(dim=0).values[(t - 1) // 2]
-    return (frames - median).abs().mean(-1) > threshold
+def lower_median(clip, rows: int = 32) -> np.ndarray:
+    """(H, W, C) per-pixel temporal lower median (``sorted[(T - 1) // 2]``, the sampler's rule) of a (T, H, W, C)
+    clip, a uint8 frame cache memmap or any array, sorted ``rows`` image rows at a time (bounded memory)."""
+    t = clip.shape[0]
+    out = np.empty(clip.shape[1:], clip.dtype)
+    for r in range(0, clip.shape[1], rows):
+        out[r:r + rows] = np.sort(np.asarray(clip[:, r:r + rows]), axis=0)[(t - 1) // 2]
+    return out
 
 
-def region_psnr(sq_err: torch.Tensor, mask: torch.Tensor) -> dict:
-    """PSNR of the pixels inside ``mask`` and of those outside it, from per-pixel squared errors (mean over RGB)
-    of the same shape as the mask; a region without pixels gets None."""
-    def one(sel: torch.Tensor):
-        return round(float(-10 * torch.log10(sq_err[sel].mean())), 2) if bool(sel.any()) else None
-    return {"moving": one(mask), "static": one(~mask), "moving_share": round(float(mask.float().mean()), 4)}
+def moving_pixels(frame, median, threshold: float) -> np.ndarray:
+    """(H, W) bool: where a frame (H, W, C) leaves its camera's temporal median by more than ``threshold``
+    (mean over the channels, colours in [0, 1]; uint8 inputs are read as value / 255): the content that moves."""
+    def unit(x):
+        x = np.asarray(x)
+        return x.astype(np.float32) / 255 if x.dtype == np.uint8 else x.astype(np.float32)
+    return np.abs(unit(frame) - unit(median)).mean(-1) > threshold
+
+
+class RegionError:
+    """Running squared-error sums over test frames: of the moving and of the static pixels, and per pixel."""
+
+    def __init__(self):
+        self.sums = {True: 0.0, False: 0.0}
+        self.counts = {True: 0, False: 0}
+        self.per_pixel: np.ndarray | None = None
+        self.frames = 0
+
+    def add(self, sq_err: np.ndarray, moving: np.ndarray) -> None:
+        """One frame's squared error (H, W; mean over RGB) and its moving-pixel mask."""
+        for region in (True, False):
+            sel = moving == region
+            self.sums[region] += float(sq_err[sel].sum())
+            self.counts[region] += int(sel.sum())
+        self.per_pixel = sq_err.astype(np.float64) if self.per_pixel is None else self.per_pixel + sq_err
+        self.frames += 1
+
+    def summary(self) -> dict:
+        """PSNR of the moving and of the static pixels (None for a region without pixels), the moving share."""
+        def one(region: bool):
+            n = self.counts[region]
+            return round(float(-10 * np.log10(self.sums[region] / n)), 2) if n else None
+        total = self.counts[True] + self.counts[False]
+        return {"moving": one(True), "static": one(False),
+                "moving_share": round(self.counts[True] / total, 4) if total else None}
+
+    def rms_image(self) -> np.ndarray:
+        """(H, W) root mean squared error over the frames added."""
+        assert self.per_pixel is not None
+        return np.sqrt(self.per_pixel / self.frames)
 
 
 def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, chunk: int,
@@ -230,27 +275,26 @@ def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, ch
         result["train_psnr_per_camera"] = per_cam
         result["train_frames"] = picks
         test = dm.test
-        frames, rows, errs, done = [], [], [], []
+        frames, rows = [], []
+        regions = RegionError()
         t_test = test.images.frames_per_camera
+        medians = [lower_median(cam.array()) for cam in test.images.cameras]
         show = sorted({0, t_test // 2, t_test - 1})
         for i in range(len(test.images)):
             if i % t_test % test_every and i % t_test not in show:
                 continue
             pred, gt, depth, acc = render(test, i)
             frames.append(round(float(psnr(pred, gt)), 2))
-            errs.append(((pred - gt) ** 2).mean(-1))
-            done.append(i)
+            regions.add(((pred - gt) ** 2).mean(-1).numpy(),
+                        moving_pixels(gt.numpy(), medians[i // t_test], moving_threshold))
             if i % t_test in show:
                 rows.append((pred, gt, depth, acc))
-        # moving vs static pixels, per test camera clip (its ground truth alone decides)
-        gts = torch.stack([dm.eval_image(i, data=test)[1] for i in range(len(test.images))])
-        moving = torch.cat([moving_mask(gts[c:c + t_test], moving_threshold)
-                            for c in range(0, len(gts), t_test)])[done]
-        sq = torch.stack(errs)
-        result["test_psnr_by_region"] = {**region_psnr(sq, moving), "threshold": moving_threshold}
-        mean_err = sq.mean(0).sqrt()
-        iio.imwrite(out / "test_error_mean.png", to_u8((mean_err / mean_err.quantile(0.99).clamp(min=1e-8))
-                                                       .clamp(0, 1)[..., None].expand(-1, -1, 3)))
+        # moving vs static pixels: each test frame against its camera's temporal median (ground truth alone)
+        result["test_psnr_by_region"] = {**regions.summary(), "threshold": moving_threshold}
+        rms = regions.rms_image()
+        iio.imwrite(out / "test_error_mean.png",
+                    np.repeat((np.clip(rms / max(float(np.quantile(rms, 0.99)), 1e-8), 0, 1) * 255 + 0.5)
+                              .astype(np.uint8)[..., None], 3, axis=-1))
         result["test_error_image"] = ("test_error_mean.png (root mean squared error over the test frames, "
                                       "white = its 99th percentile)")
         names_done = [n for i, n in enumerate(test.image_names) if not (i % t_test % test_every) or i % t_test in show]
