@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from darenerf_plugin.data.datamanager import DataManager
-from darenerf_plugin.data.importance import HierarchicalSamplerConfig, build_table
+from darenerf_plugin.data.importance import HierarchicalSamplerConfig, build_table, temporal_median
 from darenerf_plugin.data.video_cache import VideoFrameSource
 from darenerf_plugin.eval.metrics import psnr
 from darenerf_plugin.kernels.rays import pixel_rays
@@ -144,7 +144,7 @@ def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: 
     t_count = src.frames_per_camera
     picks = sorted({0, t_count // 2, t_count - 1})
     # still pixels of every training frame (frame by frame against the camera's median: bounded memory)
-    medians = [lower_median(cam.array()) for cam in cams]
+    medians = [temporal_median(cam.array()) for cam in cams]
     still_count, still_mass = 0, {kind: 0.0 for kind in tables}
     for c, cam in enumerate(cams):
         clip = cam.array()
@@ -194,18 +194,9 @@ def colormap(x: torch.Tensor, lo: float, hi: float) -> np.ndarray:
     return (colormaps["turbo"](v)[..., :3] * 255).astype(np.uint8)
 
 
-def lower_median(clip, rows: int = 32) -> np.ndarray:
-    """(H, W, C) per-pixel temporal lower median (``sorted[(T - 1) // 2]``, the sampler's rule) of a (T, H, W, C)
-    clip, a uint8 frame cache memmap or any array, sorted ``rows`` image rows at a time (bounded memory)."""
-    t = clip.shape[0]
-    out = np.empty(clip.shape[1:], clip.dtype)
-    for r in range(0, clip.shape[1], rows):
-        out[r:r + rows] = np.sort(np.asarray(clip[:, r:r + rows]), axis=0)[(t - 1) // 2]
-    return out
-
-
 def moving_pixels(frame, median, threshold: float) -> np.ndarray:
-    """(H, W) bool: where a frame (H, W, C) leaves its camera's temporal median by more than ``threshold``
+    """(H, W) bool: where a frame (H, W, C) leaves its camera's temporal median (``importance.temporal_median``,
+    the sampler's lower median) by more than ``threshold``
     (mean over the channels, colours in [0, 1]; uint8 inputs are read as value / 255): the content that moves."""
     def unit(x):
         x = np.asarray(x)
@@ -278,7 +269,7 @@ def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, ch
         frames, rows = [], []
         regions = RegionError()
         t_test = test.images.frames_per_camera
-        medians = [lower_median(cam.array()) for cam in test.images.cameras]
+        medians = [temporal_median(cam.array()) for cam in test.images.cameras]
         show = sorted({0, t_test // 2, t_test - 1})
         for i in range(len(test.images)):
             if i % t_test % test_every and i % t_test not in show:
