@@ -130,6 +130,24 @@ def plot_geometry(path: Path, data, names, bounds, plan, occupancy=None) -> None
 
 
 # ------------------------------------------------------------------------------------------------ weights
+def frame_weights(table, camera: int, t: int) -> np.ndarray:
+    """One frame's (block) weights (Hb, Wb) from the table's running sums; frame by frame, so that a full-size
+    camera's table (300 frames of 1352x1014) is never held whole as float64."""
+    return np.diff(np.asarray(table.row_cum[camera][t], dtype=np.float64), axis=-1, prepend=0.0)
+
+
+def top_share(frames, k: int) -> float:
+    """Share of the total held by the ``k`` largest values of all frames together, streamed: only the running
+    top k (float32) and one frame are in memory at a time."""
+    top = np.zeros(0, dtype=np.float32)
+    total = 0.0
+    for f in frames:
+        total += float(f.sum(dtype=np.float64))
+        held = np.concatenate([top, f.ravel().astype(np.float32)])
+        top = np.partition(held, held.size - k)[-k:] if held.size > k else held
+    return float(top.sum(dtype=np.float64) / total) if total > 0 else 0.0
+
+
 def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: list[str],
                    still_threshold: float = 0.01) -> dict:
     """ISG (stage-2 gamma) and IST weights per training camera at frames 0, T/2, T-1; shares per camera / frame,
@@ -152,26 +170,23 @@ def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: 
             still = ~moving_pixels(clip[t], medians[c], still_threshold)
             still_count += int(still.sum())
             for kind, table in tables.items():
-                w = np.diff(np.asarray(table.row_cum[c][t], dtype=np.float64), axis=-1, prepend=0.0)
-                still_mass[kind] += float(w[still].sum())
+                still_mass[kind] += float(frame_weights(table, c, t)[still].sum())
     h, w_ = src.hw
     summary = {"still_pixel_share": round(still_count / (len(cams) * t_count * h * w_), 4),
                "still_threshold": still_threshold}
     for kind, table in tables.items():
         tiles = []
         for c in range(len(cams)):
-            w = table.weights(c)
-            row = [w[t] / max(float(w.max()), 1e-12) for t in picks]
-            tiles.append(np.concatenate(row, axis=1))
+            peak = max(max(float(frame_weights(table, c, t).max()) for t in range(t_count)), 1e-12)
+            tiles.append(np.concatenate([frame_weights(table, c, t) / peak for t in picks], axis=1))
         img = (np.concatenate(tiles, axis=0) * 255).clip(0, 255).astype(np.uint8)
         iio.imwrite(out / f"weights_{kind}.png", img)
         totals = table.frame_totals.reshape(len(cams), t_count)
         share_cam = totals.sum(1) / totals.sum()
         share_frame = totals.sum(0) / totals.sum()
         # how concentrated the draws are: the share of the top 5 % of pixels of one camera
-        w0 = table.weights(0).ravel()
-        top = np.sort(w0)[::-1]
-        top5 = float(top[: max(1, len(top) // 20)].sum() / top.sum())
+        n0 = t_count * int(np.prod(frame_weights(table, 0, 0).shape))
+        top5 = top_share((frame_weights(table, 0, t) for t in range(t_count)), max(1, n0 // 20))
         summary[kind] = {"camera_share": dict(zip(names, share_cam.round(4).tolist())),
                          "frame_share_min_max": [round(float(share_frame.min()), 4),
                                                  round(float(share_frame.max()), 4)],

@@ -54,10 +54,16 @@ class DarePlaneConfig(PlaneParamConfig):
     """Mask the lowpass (approximation) coefficients too, not only the 12 wavelet maps."""
     mask_init: float = 1.0
     """Initial mask logit (> 0 keeps everything; sigmoid(1) = 0.73 as in MWN)."""
+    highpass_l1: float = 0.0
+    """Weight of an L1 penalty on the oriented subbands, ``highpass_l1 * sum |h|`` over the 12 maps of every plane
+    and level (a sum like the mask loss, so the per-coefficient pull is the weight itself at any grid size).
+    Wavelet shrinkage: a subband coefficient that the rays do not support consistently is pulled to zero, and the
+    plane keeps its lowpass there. Not in the paper (0 = off, its setting)."""
 
     def problems(self) -> Iterator[tuple[str, str]]:
-        """A negative mask weight would reward keeping every coefficient."""
+        """A negative weight would reward keeping every coefficient, or growing the subbands."""
         yield from at_least("mask_weight", self.mask_weight, 0.0)
+        yield from at_least("highpass_l1", self.highpass_l1, 0.0)
 
     def size_multiple(self) -> int:
         return 2 ** self.levels
@@ -149,9 +155,14 @@ class DarePlanes(PlaneParam):
         return [h for hs in self.highpass for h in hs]
 
     def losses(self) -> dict[str, Tensor]:
-        if not self.config.masks:
-            return {}
-        return {"mask": self.config.mask_weight * mask_loss(self.mask_logits())}
+        out: dict[str, Tensor] = {}
+        if self.config.masks:
+            out["mask"] = self.config.mask_weight * mask_loss(self.mask_logits())
+        if self.config.highpass_l1 > 0:
+            # on the stored coefficients, not the masked ones: a pruned coefficient still shrinks, so a logit
+            # that comes back above 0 does not bring back a stale value
+            out["highpass_l1"] = self.config.highpass_l1 * sum(h.abs().sum() for h in self.highpass_parameters())
+        return out
 
     def stats(self) -> dict[str, float]:
         if not self.config.masks:

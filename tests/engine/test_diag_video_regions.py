@@ -32,3 +32,15 @@ def test_region_error_psnr_per_region_and_rms_image(load_benchmark):
     still = diag.RegionError()
     still.add(np.full((2, 2), 1e-3), np.zeros((2, 2), bool))
     assert still.summary() == {"moving": None, "static": 30.0, "moving_share": 0.0}
+
+
+def test_streamed_top_share_equals_the_sorted_share(load_benchmark):
+    diag = load_benchmark("diag_video")
+    rng = np.random.default_rng(0)
+    frames = [rng.exponential(size=(7, 9)) ** 3 for _ in range(6)]
+    flat = np.sort(np.concatenate([f.ravel() for f in frames]))[::-1]
+    for k in (1, 5, 20, len(flat)):
+        expected = flat[:k].sum() / flat.sum()
+        assert abs(diag.top_share(iter(frames), k) - expected) < 1e-6
+    # golden case: the two largest of 1..8 hold 15 / 36 of the total
+    assert abs(diag.top_share(iter([np.arange(1, 5.0), np.arange(5, 9.0)]), 2) - 15 / 36) < 1e-7

@@ -183,3 +183,21 @@ def test_darenerf_s_mask_weight_per_preset(preset, kind, weight):
     planes = registry.method("darenerf-s").make_config(preset, default_scene_info(kind)).model.field.planes
     assert planes.masks and planes.mask_weight == weight
     assert not registry.method("darenerf").make_config(preset, default_scene_info(kind)).model.field.planes.masks
+
+
+def test_highpass_l1_is_the_weighted_sum_of_subband_magnitudes_and_leaves_the_lowpass_alone():
+    from darenerf_plugin.wavelets import dtcwt_forward
+
+    init = planes(dtype=torch.float64)
+    dp = DarePlanes(DarePlaneConfig(levels=2, highpass_l1=1e-3), init)
+    # golden value: the forward transform of the initial planes, computed independently of the module
+    expected = sum(h.abs().sum() for p in init for h in dtcwt_forward(p, levels=2)[1])
+    torch.testing.assert_close(dp.losses()["highpass_l1"], 1e-3 * expected)
+    dp.losses()["highpass_l1"].backward()
+    for lo in dp.lowpass_parameters():
+        assert lo.grad is None  # the penalty never touches the lowpass
+    for h in dp.highpass_parameters():
+        # d/dh of w * |h| is w * sign(h): the same pull on every coefficient, at any grid size
+        torch.testing.assert_close(h.grad, 1e-3 * torch.sign(h.detach()))
+    assert "highpass_l1" not in DarePlanes(DarePlaneConfig(), init).losses()
+    assert [n for n, _ in DarePlaneConfig(highpass_l1=-1.0).problems()] == ["highpass_l1"]
