@@ -15,15 +15,27 @@ from darenerf_plugin.registry import MethodSpecification
 
 # lambda_m: supplementary E.1 (dynamic scenes) and table S6's chosen setting (static scenes, 94.2 % sparsity)
 MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
-# The quick preset's lambda_m. With Adam (eps 1e-8) a logit that the data barely moves drifts by about
-# lr * lambda / (lambda + eps) per step: at 1e-11 that is 1e-3 lr, so in a few thousand steps no logit falls from
-# its initial +1 to below 0 and nothing is pruned (measured: kept fraction 1.0 after 300 steps on twister). At
-# 5e-10 it is ~0.05 lr, enough to prune such coefficients within a quick run: at step 1000 twister keeps 3.3 % and
-# pinwheel 2.7 % of the coefficients, model files of 0.54 % / 0.44 % of the dense planes, -0.07 / +0.29 dB against
-# DaReNeRF; 1e-9 pruned further (1.6 % / 1.0 % kept) for -0.27 / +0.09 dB, and -0.38 dB in another twister run
-# (BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight"). Static scenes keep 1e-9: on toys 5e-10 had pruned
-# nothing by step 1000 (99.9 % kept, a file of 6.8 % of the dense planes), 1e-9 kept 2.5 % (0.54 %) for +0.32 dB.
-QUICK_MASK_WEIGHT = {"dynamic": 5e-10, "static": 1e-9}
+# The quick preset's lambda_m follows the preset's plane learning rate. With Adam (eps 1e-8) a logit that the data
+# barely moves drifts by about lr * lambda / (lambda + eps) per step, so what decides whether a short run prunes is
+# the product lambda * lr_grid, not lambda alone. At the paper's 1e-11 the drift is 1e-3 lr, and in a few thousand
+# steps no logit falls from its initial +1 to below 0 (measured: kept fraction 1.0 after 300 steps on twister). The
+# product 2e-11 is the one measured on the D-NeRF, static and video families (LLFF, also at 0.02, not measured;
+# BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight"):
+# 5e-10 at D-NeRF's lr 0.04 (step 1000: twister -0.07 dB, 3.3 % kept, a model file of 0.54 % of the dense planes;
+# pinwheel +0.29 dB, 0.44 %; 1e-9 there pruned further for -0.27 / +0.09 dB), 1e-9 at the static and video rate
+# 0.02 (toys +0.32 dB, 0.54 %; after the 2500 steps of the video preset, seed 1: studio +0.03 dB, 3.2 % kept,
+# 0.48 %; kitchen -0.32 dB, 7.4 % kept, 0.96 %). Half the product prunes nothing in the run: 5e-10 at lr 0.02 kept
+# 99.9 % on toys at step 1000 and 99.6 % on kitchen after all 2500 steps (+0.05 dB, a file of 5.4 %).
+QUICK_MASK_RATE = 2e-11
+
+
+def quick_mask_weight(lr_grid: float) -> float:
+    """lambda_m of the quick presets for the preset's plane learning rate (see QUICK_MASK_RATE). It is fixed when
+    the config is built: a run that changes ``--optim.lr-grid`` keeps it, and can set
+    ``--model.field.planes.mask-weight`` to match."""
+    return QUICK_MASK_RATE / lr_grid
+
+
 # Learning-rate scale of the wavelet subbands in DaReNeRF's quick presets (--optim.highpass-lr-scale; the only
 # setting besides the planes in which DaReNeRF differs from its baseline, and one dense planes have no parameters
 # for). At the planes' rate, Adam's steps on the 12 subband maps move the decoded planes further than the lowpass
@@ -38,7 +50,7 @@ QUICK_HIGHPASS_LR_SCALE = 0.25
 def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg = (hexplane_config if scene.dynamic else tensorf_config)(preset, scene)
     cfg.method_name = "darenerf-s" if masks else "darenerf"
-    weight = (QUICK_MASK_WEIGHT if preset == "quick" else MASK_WEIGHT)[scene.kind]
+    weight = quick_mask_weight(cfg.optim.lr_grid) if preset == "quick" else MASK_WEIGHT[scene.kind]
     cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=weight)  # type: ignore[attr-defined]
     if preset == "quick":
         cfg.optim.highpass_lr_scale = QUICK_HIGHPASS_LR_SCALE

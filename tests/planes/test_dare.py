@@ -176,13 +176,21 @@ def test_dare_field_starts_equal_to_the_dense_field():
         torch.testing.assert_close(fa.color(sa, x, t, d), fb.color(sb, x, t, d), atol=1e-5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("preset,kind,weight", [("paper", "dynamic", 1e-11), ("paper", "static", 2.5e-11),
-                                                 ("quick", "dynamic", 5e-10), ("quick", "static", 1e-9)])
-def test_darenerf_s_mask_weight_per_preset(preset, kind, weight):
-    """Supplementary E.1 / table S6 in the paper preset; the quick preset's larger weight (see QUICK_MASK_WEIGHT)."""
-    planes = registry.method("darenerf-s").make_config(preset, default_scene_info(kind)).model.field.planes
-    assert planes.masks and planes.mask_weight == weight
-    assert not registry.method("darenerf").make_config(preset, default_scene_info(kind)).model.field.planes.masks
+@pytest.mark.parametrize("preset,family,weight", [("paper", "dnerf", 1e-11), ("paper", "plenoptic", 1e-11),
+                                                   ("paper", "blender", 2.5e-11), ("quick", "dnerf", 5e-10),
+                                                   ("quick", "plenoptic", 1e-9), ("quick", "blender", 1e-9),
+                                                   ("quick", "llff", 1e-9)])
+def test_darenerf_s_mask_weight_per_preset(preset, family, weight):
+    """Supplementary E.1 / table S6 in the paper preset; in the quick preset lambda_m * lr_grid = 2e-11 (see
+    QUICK_MASK_RATE): D-NeRF trains its planes at 0.04, the other families at 0.02."""
+    scene = dataclasses.replace(default_scene_info("static" if family in ("blender", "llff") else "dynamic"),
+                                family=family, forward_facing=family in ("llff", "plenoptic"))
+    cfg = registry.method("darenerf-s").make_config(preset, scene)
+    planes = cfg.model.field.planes
+    assert planes.masks and planes.mask_weight == pytest.approx(weight, rel=1e-12)
+    if preset == "quick":
+        assert planes.mask_weight * cfg.optim.lr_grid == pytest.approx(2e-11, rel=1e-12)
+    assert not registry.method("darenerf").make_config(preset, scene).model.field.planes.masks
 
 
 def test_highpass_l1_is_the_weighted_sum_of_subband_magnitudes_and_leaves_the_lowpass_alone():

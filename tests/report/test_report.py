@@ -68,7 +68,9 @@ def test_budgets_are_evaluated_in_order_on_the_training_clock(report_run):
         # evaluations in training order, clock and step increasing; the largest budget is the final one
         assert [e["step"] for e in evals] == sorted(e["step"] for e in evals)
         assert [e["train_seconds"] for e in evals] == sorted(e["train_seconds"] for e in evals)
-        assert evals[-1]["final"] and evals[-1]["triggers"][-1] == {"kind": "budget", "value": BUDGETS[-1]}
+        # (on a loaded machine the step-2 evaluation can fall on the same step as the last budget: one evaluation
+        # with both triggers)
+        assert evals[-1]["final"] and {"kind": "budget", "value": BUDGETS[-1]} in evals[-1]["triggers"]
         assert sum(e["final"] for e in evals) == 1
         step_evals = [e for e in evals if any(t["kind"] == "step" for t in e["triggers"])]
         assert len(step_evals) == 1 and step_evals[0]["step"] == 2
