@@ -33,7 +33,8 @@ def quick_mask_weight(lr_grid: float) -> float:
     """lambda_m of the quick presets for the preset's plane learning rate (see QUICK_MASK_RATE). It is fixed when
     the config is built: a run that changes ``--optim.lr-grid`` keeps it, and can set
     ``--model.field.planes.mask-weight`` to match."""
-    return QUICK_MASK_RATE / lr_grid
+    # to 6 significant digits, so that config.json says 1e-09 rather than 9.999999999999999e-10
+    return float(f"{QUICK_MASK_RATE / lr_grid:.6g}")
 
 
 # Learning-rate scale of the wavelet subbands in DaReNeRF's quick presets (--optim.highpass-lr-scale; the only

@@ -187,7 +187,7 @@ def test_darenerf_s_mask_weight_per_preset(preset, family, weight):
                                 family=family, forward_facing=family in ("llff", "plenoptic"))
     cfg = registry.method("darenerf-s").make_config(preset, scene)
     planes = cfg.model.field.planes
-    assert planes.masks and planes.mask_weight == pytest.approx(weight, rel=1e-12)
+    assert planes.masks and planes.mask_weight == weight  # exactly: config.json shows the value as written
     if preset == "quick":
         assert planes.mask_weight * cfg.optim.lr_grid == pytest.approx(2e-11, rel=1e-12)
     assert not registry.method("darenerf").make_config(preset, scene).model.field.planes.masks
