@@ -23,9 +23,9 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight"):
 # 5e-10 at D-NeRF's lr 0.04 (step 1000: twister -0.07 dB, 3.3 % kept, a model file of 0.54 % of the dense planes;
 # pinwheel +0.29 dB, 0.44 %; 1e-9 there pruned further for -0.27 / +0.09 dB), 1e-9 at the static and video rate
-# 0.02 (toys +0.32 dB, 0.54 %; after the 2500 steps of the video preset, seed 1: studio +0.03 dB, 3.2 % kept,
-# 0.48 %; kitchen -0.32 dB, 7.4 % kept, 0.96 %). Half the product prunes nothing in the run: 5e-10 at lr 0.02 kept
-# 99.9 % on toys at step 1000 and 99.6 % on kitchen after all 2500 steps (+0.05 dB, a file of 5.4 %).
+# 0.02 (toys +0.32 dB, 0.54 %; after the 2500 steps of the video preset, seeds 1 / 2: kitchen -0.32 / -0.17 dB at
+# 0.96 / 0.93 %, studio +0.03 / -1.08 dB at 0.48 / 0.47 %). Half the product prunes nothing in the run: 5e-10 at
+# lr 0.02 kept 99.9 % on toys at step 1000 and 99.6 % on kitchen after all 2500 steps (+0.05 dB, a file of 5.4 %).
 QUICK_MASK_RATE = 2e-11
 
 
