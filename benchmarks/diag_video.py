@@ -136,16 +136,20 @@ def frame_weights(table, camera: int, t: int) -> np.ndarray:
     return np.diff(np.asarray(table.row_cum[camera][t], dtype=np.float64), axis=-1, prepend=0.0)
 
 
-def top_share(frames, k: int) -> float:
-    """Share of the total held by the ``k`` largest values of all frames together, streamed: only the running
-    top k (float32) and one frame are in memory at a time."""
-    top = np.zeros(0, dtype=np.float32)
-    total = 0.0
-    for f in frames:
-        total += float(f.sum(dtype=np.float64))
-        held = np.concatenate([top, f.ravel().astype(np.float32)])
-        top = np.partition(held, held.size - k)[-k:] if held.size > k else held
-    return float(top.sum(dtype=np.float64) / total) if total > 0 else 0.0
+class TopShare:
+    """Share of the total held by the ``k`` largest values of all frames added, streamed: only the running top k
+    (float32) and one frame are in memory at a time."""
+
+    def __init__(self, k: int):
+        self.k, self.total, self.top = k, 0.0, np.zeros(0, dtype=np.float32)
+
+    def add(self, frame: np.ndarray) -> None:
+        self.total += float(frame.sum(dtype=np.float64))
+        held = np.concatenate([self.top, frame.ravel().astype(np.float32)])
+        self.top = np.partition(held, held.size - self.k)[-self.k:] if held.size > self.k else held
+
+    def share(self) -> float:
+        return float(self.top.sum(dtype=np.float64) / self.total) if self.total > 0 else 0.0
 
 
 def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: list[str],
@@ -161,36 +165,43 @@ def weight_figures(out: Path, train, sampler: HierarchicalSamplerConfig, names: 
               "ist": build_table(cams, "ist", {"alpha": sampler.ist_alpha, "shift": sampler.ist_shift}, 1, budget)}
     t_count = src.frames_per_camera
     picks = sorted({0, t_count // 2, t_count - 1})
-    # still pixels of every training frame (frame by frame against the camera's median: bounded memory)
-    medians = [temporal_median(cam.array()) for cam in cams]
+    # one pass over every training frame, each frame's weights decoded once: the still pixels (against the
+    # camera's median) and the draws on them, each camera's peak weight and the picked frames for the images, the
+    # first camera's top 5 %
+    hb, wb = frame_weights(tables["isg"], 0, 0).shape
     still_count, still_mass = 0, {kind: 0.0 for kind in tables}
+    peaks = {kind: [0.0] * len(cams) for kind in tables}
+    picked: dict[str, list[list[np.ndarray]]] = {kind: [[] for _ in cams] for kind in tables}
+    top5 = {kind: TopShare(max(1, t_count * hb * wb // 20)) for kind in tables}
     for c, cam in enumerate(cams):
         clip = cam.array()
+        median = temporal_median(clip)
         for t in range(t_count):
-            still = ~moving_pixels(clip[t], medians[c], still_threshold)
+            still = ~moving_pixels(clip[t], median, still_threshold)
             still_count += int(still.sum())
             for kind, table in tables.items():
-                still_mass[kind] += float(frame_weights(table, c, t)[still].sum())
+                w = frame_weights(table, c, t)
+                still_mass[kind] += float(w[still].sum())
+                peaks[kind][c] = max(peaks[kind][c], float(w.max()))
+                if t in picks:
+                    picked[kind][c].append(w)
+                if c == 0:
+                    top5[kind].add(w)
     h, w_ = src.hw
     summary = {"still_pixel_share": round(still_count / (len(cams) * t_count * h * w_), 4),
                "still_threshold": still_threshold}
     for kind, table in tables.items():
-        tiles = []
-        for c in range(len(cams)):
-            peak = max(max(float(frame_weights(table, c, t).max()) for t in range(t_count)), 1e-12)
-            tiles.append(np.concatenate([frame_weights(table, c, t) / peak for t in picks], axis=1))
+        tiles = [np.concatenate(picked[kind][c], axis=1) / max(peaks[kind][c], 1e-12) for c in range(len(cams))]
         img = (np.concatenate(tiles, axis=0) * 255).clip(0, 255).astype(np.uint8)
         iio.imwrite(out / f"weights_{kind}.png", img)
         totals = table.frame_totals.reshape(len(cams), t_count)
         share_cam = totals.sum(1) / totals.sum()
         share_frame = totals.sum(0) / totals.sum()
         # how concentrated the draws are: the share of the top 5 % of pixels of one camera
-        n0 = t_count * int(np.prod(frame_weights(table, 0, 0).shape))
-        top5 = top_share((frame_weights(table, 0, t) for t in range(t_count)), max(1, n0 // 20))
         summary[kind] = {"camera_share": dict(zip(names, share_cam.round(4).tolist())),
                          "frame_share_min_max": [round(float(share_frame.min()), 4),
                                                  round(float(share_frame.max()), 4)],
-                         "top5pct_pixels_share_first_camera": round(top5, 4),
+                         "top5pct_pixels_share_first_camera": round(top5[kind].share(), 4),
                          "still_pixels_draw_share": round(still_mass[kind] / float(table.frame_totals.sum()), 4),
                          "image": f"weights_{kind}.png (rows: cameras; columns: frames {picks}; each row scaled "
                                   "to its camera's maximum)"}

@@ -36,11 +36,18 @@ def test_region_error_psnr_per_region_and_rms_image(load_benchmark):
 
 def test_streamed_top_share_equals_the_sorted_share(load_benchmark):
     diag = load_benchmark("diag_video")
+
+    def top_share(frames, k):
+        acc = diag.TopShare(k)
+        for f in frames:
+            acc.add(f)
+        return acc.share()
+
     rng = np.random.default_rng(0)
     frames = [rng.exponential(size=(7, 9)) ** 3 for _ in range(6)]
     flat = np.sort(np.concatenate([f.ravel() for f in frames]))[::-1]
     for k in (1, 5, 20, len(flat)):
         expected = flat[:k].sum() / flat.sum()
-        assert abs(diag.top_share(iter(frames), k) - expected) < 1e-6
+        assert abs(top_share(iter(frames), k) - expected) < 1e-6
     # golden case: the two largest of 1..8 hold 15 / 36 of the total
-    assert abs(diag.top_share(iter([np.arange(1, 5.0), np.arange(5, 9.0)]), 2) - 15 / 36) < 1e-7
+    assert abs(top_share(iter([np.arange(1, 5.0), np.arange(5, 9.0)]), 2) - 15 / 36) < 1e-7
