@@ -74,6 +74,9 @@ class LLFFDataParserConfig(DataParserConfig):
     closest to the average pose is the only test image (NeRF without llffhold)."""
     bd_factor: float = 0.75
     """Scale the scene so the nearest depth becomes 1 / bd_factor (NeRF, HexPlane: 0.75; K-Planes LLFF: 0.89)."""
+    world_far_scale: float = 1.0
+    """World-space rays only (NDC off): multiplier on the far depth bound for the scene box and the rays' far
+    distance. At 1 the farthest surface the bounds record lies on the box's far face; above 1 it lies inside."""
     recenter: bool = True
     """Recentre the world on the average camera pose (NeRF's recenter_poses; NDC needs it)."""
     depth_percentiles: tuple[float, float] = (0.1, 99.9)
@@ -127,6 +130,8 @@ class LLFFDataParser(DataParser):
             raise DataError(c.data, "holdout_every", f"must be >= 0, got {c.holdout_every}")
         if not 0 < c.bd_factor <= 1:
             raise DataError(c.data, "bd_factor", f"must be in (0, 1], got {c.bd_factor}")
+        if not c.world_far_scale >= 1:
+            raise DataError(c.data, "world_far_scale", f"must be >= 1, got {c.world_far_scale}")
         lo, hi = c.depth_percentiles
         if not 0 <= lo < hi <= 100:
             raise DataError(c.data, "depth_percentiles", f"need 0 <= low < high <= 100, got {c.depth_percentiles}")
@@ -274,7 +279,7 @@ class LLFFDataParser(DataParser):
         )
         # world-space bounds (used only with NDC off): NeRF's near = 0.9 min(bounds), far = max(bounds) are z-depths;
         # our rays have unit directions, so the far ray distance is stretched for the image corners
-        near_z, far_z = 0.9 * float(s.bounds.min()), float(s.bounds.max())
+        near_z, far_z = P.world_depth_range(s.bounds, self.config.world_far_scale)
         fx, fy, cx, cy = (s.intrinsics[:, i] for i in range(4))
         box = P.frustum_box(s.c2w, fx, fy, cx, cy, w, h, near_z, far_z)
         far = far_z * P.max_ray_length_factor(fx, fy, cx, cy, w, h)

@@ -75,6 +75,9 @@ class PlenopticDataParserConfig(DataParserConfig):
     """LLFF pose array, relative to the dataset folder (one row per video, sorted)."""
     bd_factor: float = 0.75
     """Scale so the nearest bound becomes 1 / bd_factor (HexPlane: 0.75; K-Planes DyNeRF: 0.95)."""
+    world_far_scale: float = 1.0
+    """World-space rays only (NDC off): multiplier on the far depth bound for the scene box and the rays' far
+    distance. At 1 the farthest surface the bounds record lies on the box's far face; above 1 it lies inside."""
     ndc_box_min: tuple[float, float, float] = (-2.5, -2.0, -1.0)
     """Scene box minimum in NDC units (HexPlane nv3d.yaml; DaReNeRF supplementary E.1)."""
     ndc_box_max: tuple[float, float, float] = (2.5, 2.0, 1.0)
@@ -112,6 +115,8 @@ class PlenopticDataParser(DataParser):
                 raise DataError(c.data, name, f"must be >= {low}, got {value}")
         if not 0 < c.bd_factor <= 1:
             raise DataError(c.data, "bd_factor", f"must be in (0, 1], got {c.bd_factor}")
+        if not c.world_far_scale >= 1:
+            raise DataError(c.data, "world_far_scale", f"must be >= 1, got {c.world_far_scale}")
         if not all(a < b for a, b in zip(c.ndc_box_min, c.ndc_box_max)):
             raise DataError(c.data, "ndc_box_min/ndc_box_max", "min must be below max on every axis")
         if not c.test_cameras:
@@ -215,7 +220,7 @@ class PlenopticDataParser(DataParser):
         )
         sources = [CameraFrames(rig.videos[i], rig.start, t_count, rig.factor, rig.cache_root) for i in cams]
         image_names = [f"{names[c]}/{rig.start + t:04d}" for c in cams for t in range(t_count)]
-        near_z, far_z = 0.9 * float(rig.bounds.min()), float(rig.bounds.max())
+        near_z, far_z = P.world_depth_range(rig.bounds, self.config.world_far_scale)
         fx, fy, cx, cy = (rig.intrinsics[:, i] for i in range(4))
         box = P.frustum_box(rig.c2w, fx, fy, cx, cy, w, h, near_z, far_z)
         meta = dict(rig.metadata, split_cameras=[names[c] for c in cams],

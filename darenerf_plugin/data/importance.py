@@ -520,8 +520,10 @@ class HierarchicalSampler(PixelSampler):
         c = self.config
         b0, b1 = self.boundaries
         m = self.context.max_steps
-        return (f"hierarchical: ISG gamma {c.isg_gamma_stage1} on keyframes (every {c.keyframe_every}) "
-                f"steps 0-{b0 - 1}, "
-                f"ISG gamma {c.isg_gamma_stage2} steps {b0}-{b1 - 1}, IST alpha {c.ist_alpha} (+-{c.ist_shift} frames) "
-                f"steps {b1}-{m - 1}; weights per {c.weight_block}x{c.weight_block} block"
+        stages = [(f"ISG gamma {c.isg_gamma_stage1} on keyframes (every {c.keyframe_every})", 0, b0),
+                  (f"ISG gamma {c.isg_gamma_stage2}", b0, b1),
+                  (f"IST alpha {c.ist_alpha} (+-{c.ist_shift} frames)", b1, m)]
+        # a stage that a short run never reaches is left out, rather than said as "steps 5-4"
+        used = ", ".join(f"{name} steps {a}-{b - 1}" for name, a, b in stages if b > a)
+        return (f"hierarchical: {used}; weights per {c.weight_block}x{c.weight_block} block"
                 + (f"; {c.uniform_fraction:g} of each batch uniform" if c.uniform_fraction > 0 else ""))

@@ -221,6 +221,17 @@ def depth_percentile_bounds(
     return out
 
 
+def world_depth_range(bounds: np.ndarray, far_scale: float = 1.0) -> tuple[float, float]:
+    """Near and far z-depths of a forward-facing capture rendered without NDC: NeRF's near = 0.9 min(bounds) and
+    far = max(bounds), the far one times ``far_scale``.
+
+    Depth bounds are the extremes of what the cameras saw (LLFF's imgs2poses.py: the 99.9th percentile of the
+    points' depths), so the farthest surface lies on the far face of the box built from them; ``far_scale`` > 1
+    moves that face behind it.
+    """
+    return 0.9 * float(bounds.min()), float(bounds.max()) * far_scale
+
+
 def frustum_box(c2w: np.ndarray, fx: np.ndarray, fy: np.ndarray, cx: np.ndarray, cy: np.ndarray,
                 width: int, height: int, near: float, far: float) -> np.ndarray:
     """Axis-aligned box (2, 3) around every camera frustum between z-depths ``near`` and ``far``.

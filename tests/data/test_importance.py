@@ -246,6 +246,18 @@ def test_stage_boundaries_scale_with_max_steps(tmp_path):
     assert s.boundaries == (10_000, 60_000)  # DaReNeRF: 10k / 50k / 40k
 
 
+def test_description_names_each_stage_a_run_reaches(tmp_path):
+    s = sampler(synthetic_source(tmp_path, two_cameras()), max_steps=2000)
+    text = s.describe()
+    assert "keyframes (every" in text and "steps 0-199," in text
+    assert "steps 200-1199," in text and "frames) steps 1200-1999;" in text
+    short = sampler(synthetic_source(tmp_path, two_cameras()), max_steps=2)  # boundaries (0, 1): stage 1 empty
+    assert short.boundaries == (0, 1)
+    text = short.describe()
+    assert "keyframes" not in text and "--" not in text
+    assert text.startswith("hierarchical: ISG gamma 0.02 steps 0-0, IST alpha")
+
+
 def test_static_clip_falls_back_to_uniform_under_isg(tmp_path):
     still = np.full((4, 4, 6, 3), 77, np.uint8)
     s = sampler(synthetic_source(tmp_path, [still]), keyframe_every=2)

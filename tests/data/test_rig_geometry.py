@@ -196,3 +196,37 @@ def test_test_camera_content_lies_inside_the_box(rig_scene):
             x = torch.stack([-2 * f / W * x[:, 0] / x[:, 2], -2 * f / H * x[:, 1] / x[:, 2], 1 + 2 / x[:, 2]], -1)
         t = ((x - o.double()) * d.double()).sum(-1) / (d.double() ** 2).sum(-1)
         assert bool((t >= tmin - 1e-4).all() & (t <= tmax + 1e-4).all()), (name, depth)
+
+
+def test_world_depth_range_scales_only_the_far_bound():
+    from darenerf_plugin.data.poses import world_depth_range
+
+    bounds = np.array([[2.0, 5.0], [1.5, 6.0]])
+    assert world_depth_range(bounds) == pytest.approx((1.35, 6.0))
+    assert world_depth_range(bounds, 1.25) == pytest.approx((1.35, 7.5))
+
+
+def test_world_far_scale_puts_the_farthest_surface_inside_the_box(tmp_path):
+    """At the default the back wall (the farthest content, the 99.9 % depth bound) lies on the box's far face; with
+    world_far_scale 1.2 it lies inside, a margin of about a fifth of its depth behind it."""
+    c2w, box, wall_y, _ = RIGS["kitchen"]
+    pts = content_points(*box, wall_y=wall_y)
+    root = tmp_path / "scene"
+    write_rig(root, c2w, pts)
+    out = {}
+    for scale in (1.0, 1.2):
+        parser = PlenopticDataParserConfig(data=root, cache_root=tmp_path / "cache", world_far_scale=scale).setup()
+        train = parser.get_outputs("train")
+        out[scale] = (train.scene_box.double().numpy(), train.far, train.cameras.c2w[0].double().numpy())
+    (b1, far1, m), (b2, far2, _) = out[1.0], out[1.2]
+    assert far2 == pytest.approx(1.2 * far1)
+    assert (b2[0] <= b1[0] + 1e-9).all() and (b2[1] >= b1[1] - 1e-9).all()  # the box only grows
+    # the recentred cameras look along world -z: the far face's depth from a training camera, against the wall's
+    # (the largest 99.9 % depth bound, in the parser's normalised units)
+    bounds_far = float(np.load(root / "poses_bounds.npy")[:, -1].max())
+    wall_depth = float(parser.get_outputs("train").metadata["scale"]) * bounds_far
+    face1, face2 = m[2, 3] - b1[0, 2], m[2, 3] - b2[0, 2]
+    assert face1 == pytest.approx(wall_depth, rel=0.05)  # on the wall (the tilted frusta reach a little beyond)
+    assert face2 == pytest.approx(1.2 * face1, rel=0.01) and face2 > 1.15 * wall_depth
+    with pytest.raises(Exception, match="world_far_scale"):
+        PlenopticDataParserConfig(data=root, world_far_scale=0.9).setup()
