@@ -18,6 +18,7 @@ import torch
 
 from darenerf_plugin.data.datamanager import DataManagerConfig, make_rays, plan_rays
 from darenerf_plugin.data_parsers.plenoptic import PlenopticDataParserConfig
+from darenerf_plugin.errors import DataError
 from darenerf_plugin.kernels.rays import ray_box_intersect
 
 W, H, FOCAL = 32, 24, 31.1  # kitchen / studio's 35 mm lens on a 36 mm sensor, at 32 pixels wide
@@ -217,16 +218,17 @@ def test_world_far_scale_puts_the_farthest_surface_inside_the_box(tmp_path):
     for scale in (1.0, 1.2):
         parser = PlenopticDataParserConfig(data=root, cache_root=tmp_path / "cache", world_far_scale=scale).setup()
         train = parser.get_outputs("train")
-        out[scale] = (train.scene_box.double().numpy(), train.far, train.cameras.c2w[0].double().numpy())
-    (b1, far1, m), (b2, far2, _) = out[1.0], out[1.2]
+        out[scale] = (train.scene_box.double().numpy(), train.far, train.cameras.c2w[0].double().numpy(),
+                      float(train.metadata["scale"]))
+    (b1, far1, m, norm), (b2, far2, _, _) = out[1.0], out[1.2]
     assert far2 == pytest.approx(1.2 * far1)
     assert (b2[0] <= b1[0] + 1e-9).all() and (b2[1] >= b1[1] - 1e-9).all()  # the box only grows
     # the recentred cameras look along world -z: the far face's depth from a training camera, against the wall's
     # (the largest 99.9 % depth bound, in the parser's normalised units)
     bounds_far = float(np.load(root / "poses_bounds.npy")[:, -1].max())
-    wall_depth = float(parser.get_outputs("train").metadata["scale"]) * bounds_far
+    wall_depth = norm * bounds_far
     face1, face2 = m[2, 3] - b1[0, 2], m[2, 3] - b2[0, 2]
     assert face1 == pytest.approx(wall_depth, rel=0.05)  # on the wall (the tilted frusta reach a little beyond)
     assert face2 == pytest.approx(1.2 * face1, rel=0.01) and face2 > 1.15 * wall_depth
-    with pytest.raises(Exception, match="world_far_scale"):
+    with pytest.raises(DataError, match="world_far_scale"):
         PlenopticDataParserConfig(data=root, world_far_scale=0.9).setup()

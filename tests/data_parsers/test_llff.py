@@ -294,7 +294,6 @@ def test_world_space_box_and_bounds_when_ndc_is_off(scene):
     assert out.far > float(np.max(out.metadata["bounds"]))
 
 
-
 def test_world_far_scale_deepens_the_box_and_the_far_distance(scene):
     base = parse(scene["root"], pose_source="colmap")
     deep = parse(scene["root"], pose_source="colmap", world_far_scale=1.5)
@@ -303,8 +302,10 @@ def test_world_far_scale_deepens_the_box_and_the_far_distance(scene):
     assert (b1[0] <= b0[0] + 1e-6).all() and (b1[1] >= b0[1] - 1e-6).all()
     # the cameras look along -z after normalisation: the far face (z min) goes deeper, the near side stays
     assert b1[0, 2] < b0[0, 2] - 0.3 * abs(b0[0, 2])
+    assert b1[1, 2] == pytest.approx(b0[1, 2])
     with pytest.raises(DataError, match="world_far_scale"):
         parse(scene["root"], pose_source="colmap", world_far_scale=0.5)
+
 
 # ------------------------------------------------------------------------------------------------ bad layouts
 def assert_data_error(exc: pytest.ExceptionInfo, file: str, field: str) -> None:
