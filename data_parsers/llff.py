@@ -57,6 +57,9 @@ SUPPORTED_MODELS = {
 class LLFFDataParserConfig(DataParserConfig):
     """LLFF forward-facing capture (COLMAP model or poses_bounds.npy)."""
 
+    # a saved config without world_far_scale was trained when the box ended at the far bound
+    SAVED_BEFORE_DEFAULTS = {"world_far_scale": 1.0}
+
     pose_source: Literal["auto", "colmap", "poses_bounds"] = "auto"
     """Where poses come from: auto = the COLMAP model when its folder exists, else poses_bounds.npy."""
     colmap_model: str = "sparse/0"
@@ -74,7 +77,7 @@ class LLFFDataParserConfig(DataParserConfig):
     closest to the average pose is the only test image (NeRF without llffhold)."""
     bd_factor: float = 0.75
     """Scale the scene so the nearest depth becomes 1 / bd_factor (NeRF, HexPlane: 0.75; K-Planes LLFF: 0.89)."""
-    world_far_scale: float = 1.0
+    world_far_scale: float = P.WORLD_FAR_SCALE
     """World-space rays only (NDC off): multiplier on the far depth bound for the scene box and the rays' far
     distance. At 1 the farthest surface the bounds record lies on the box's far face; above 1 it lies inside."""
     recenter: bool = True
@@ -283,7 +286,8 @@ class LLFFDataParser(DataParser):
         fx, fy, cx, cy = (s.intrinsics[:, i] for i in range(4))
         box = P.frustum_box(s.c2w, fx, fy, cx, cy, w, h, near_z, far_z)
         far = far_z * P.max_ray_length_factor(fx, fy, cx, cy, w, h)
-        meta = dict(s.metadata, split_indices=idx, bounds=s.bounds[idx])
+        meta = dict(s.metadata, split_indices=idx, bounds=s.bounds[idx],
+                    world_box=P.world_box_note(near_z, far_z, self.config.world_far_scale))
         if getattr(self, "resolution_note", None):
             meta["resolution"] = self.resolution_note
         return DataparserOutputs(

@@ -56,6 +56,9 @@ VIDEO_PATTERN = re.compile(r"^cam\d+\.mp4$")
 class PlenopticDataParserConfig(DataParserConfig):
     """Plenoptic / Neural 3D Video multi-camera video (camNN.mp4 + poses_bounds.npy)."""
 
+    # a saved config without world_far_scale was trained when the box ended at the far bound
+    SAVED_BEFORE_DEFAULTS = {"world_far_scale": 1.0}
+
     downscale: int = 0
     """Integer area-downscaling factor; 0 = auto: the smallest factor giving a width <= auto_max_width."""
     auto_max_width: int = 1352
@@ -75,7 +78,7 @@ class PlenopticDataParserConfig(DataParserConfig):
     """LLFF pose array, relative to the dataset folder (one row per video, sorted)."""
     bd_factor: float = 0.75
     """Scale so the nearest bound becomes 1 / bd_factor (HexPlane: 0.75; K-Planes DyNeRF: 0.95)."""
-    world_far_scale: float = 1.0
+    world_far_scale: float = P.WORLD_FAR_SCALE
     """World-space rays only (NDC off): multiplier on the far depth bound for the scene box and the rays' far
     distance. At 1 the farthest surface the bounds record lies on the box's far face; above 1 it lies inside."""
     ndc_box_min: tuple[float, float, float] = (-2.5, -2.0, -1.0)
@@ -224,7 +227,8 @@ class PlenopticDataParser(DataParser):
         fx, fy, cx, cy = (rig.intrinsics[:, i] for i in range(4))
         box = P.frustum_box(rig.c2w, fx, fy, cx, cy, w, h, near_z, far_z)
         meta = dict(rig.metadata, split_cameras=[names[c] for c in cams],
-                    frame_caches=[str(s.path) for s in sources])
+                    frame_caches=[str(s.path) for s in sources],
+                    world_box=P.world_box_note(near_z, far_z, self.config.world_far_scale))
         return DataparserOutputs(
             images=VideoFrameSource(sources),
             cameras=cameras,

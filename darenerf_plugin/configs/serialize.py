@@ -20,6 +20,10 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 from darenerf_plugin.errors import ConfigError
 
 TYPE_KEY = "_type"
+SAVED_BEFORE_ATTR = "SAVED_BEFORE_DEFAULTS"
+"""Name of an optional class attribute of a config dataclass: a dict from field name to the value a saved config
+that lacks the field meant, for a field whose default changed after runs without it were written. Without the
+entry such a config would take today's default and rebuild the run differently from how it trained."""
 
 
 def _component_name(cls: type) -> str | None:
@@ -154,9 +158,12 @@ def from_dict(tp: Any, value: Any, where: str = "config") -> Any:
         unknown = set(value) - names - {TYPE_KEY}
         if unknown:
             raise ConfigError(f"{where}: unknown field(s) {sorted(unknown)} for {cls.__name__}")
+        saved_before = getattr(cls, SAVED_BEFORE_ATTR, {})
         for f in dataclasses.fields(cls):
             if f.name in value:
                 kwargs[f.name] = from_dict(hints[f.name], value[f.name], f"{where}.{f.name}")
+            elif f.name in saved_before:
+                kwargs[f.name] = saved_before[f.name]
         try:
             return cls(**kwargs)
         except (TypeError, ValueError) as exc:

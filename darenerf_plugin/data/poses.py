@@ -221,6 +221,14 @@ def depth_percentile_bounds(
     return out
 
 
+WORLD_FAR_SCALE = 1.1
+"""Default multiplier on the far depth bound of a forward-facing capture rendered without NDC. The far bounds
+record the farthest surface the cameras saw (LLFF's imgs2poses.py: the 99.9th percentile of each camera's point
+depths, so up to 0.1 % of them lie beyond), so at 1 that surface lies on the box's far face, in the last texels of
+every plane with a depth axis; NDC, the other ray space of these captures, reaches to infinity. 1.1 was measured
+on the two shared video rigs, three seeds each, both methods (BENCHMARKS.md, "Video rigs: the box's far face")."""
+
+
 def world_depth_range(bounds: np.ndarray, far_scale: float = 1.0) -> tuple[float, float]:
     """Near and far z-depths of a forward-facing capture rendered without NDC: NeRF's near = 0.9 min(bounds) and
     far = max(bounds), the far one times ``far_scale``.
@@ -230,6 +238,14 @@ def world_depth_range(bounds: np.ndarray, far_scale: float = 1.0) -> tuple[float
     moves that face behind it.
     """
     return 0.9 * float(bounds.min()), float(bounds.max()) * far_scale
+
+
+def world_box_note(near: float, far: float, far_scale: float) -> tuple[str, str]:
+    """The components.json entry (choice, why) of the world-space box from :func:`world_depth_range`."""
+    where = "on its far face" if far_scale == 1 else "inside it"
+    return (f"around every camera frustum, z-depth {near:.3g} to {far:.3g}",
+            f"near 0.9 x the nearest depth bound, far {far_scale:g} x the farthest (--dataparser.world-far-scale): "
+            f"the farthest surface the bounds record lies {where}")
 
 
 def frustum_box(c2w: np.ndarray, fx: np.ndarray, fy: np.ndarray, cx: np.ndarray, cy: np.ndarray,

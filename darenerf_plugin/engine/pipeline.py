@@ -85,4 +85,7 @@ class Pipeline:
                                    "frame and importance-weight caches (--dataparser.cache-root moves them)"))
         comps += [Component(*note) for note in self.model.components()]
         comps += [Component(*note) for note in self.datamanager.notes]
+        world_box = self.train.metadata.get("world_box")
+        if world_box and not self.datamanager.plan.ndc:  # the forward-facing parsers' box, used without NDC only
+            comps.append(Component("scene box", *world_box))
         return comps

@@ -1,5 +1,6 @@
 """Configs round-trip through plain JSON (component types by registered name); bad files give ConfigError."""
 
+import dataclasses
 import json
 
 import pytest
@@ -69,3 +70,24 @@ def test_an_unregistered_component_class_is_refused_when_the_config_is_written(t
     with pytest.raises(ConfigError, match=r"config\.model\.field\.planes: .*UnregisteredPlanes is not registered"):
         serialize.save_json(cfg, tmp_path / "config.json")
     assert not (tmp_path / "config.json").exists()
+
+
+def test_a_saved_config_without_a_field_whose_default_changed_keeps_the_value_it_trained_with():
+    """Runs written before world_far_scale existed trained with the box at the far bound (1); rebuilt today they
+    must not take the new default 1.1, or evaluation would see another box than training did."""
+    from darenerf_plugin.data_parsers.llff import LLFFDataParserConfig
+    from darenerf_plugin.data_parsers.plenoptic import PlenopticDataParserConfig
+
+    for cls in (PlenopticDataParserConfig, LLFFDataParserConfig):
+        assert cls(data="scene").world_far_scale == 1.1
+        d = serialize.to_dict(cls(data="scene", world_far_scale=1.3))
+        assert "SAVED_BEFORE_DEFAULTS" not in d and serialize.from_dict(cls, d).world_far_scale == 1.3
+        del d["world_far_scale"]
+        assert serialize.from_dict(cls, d).world_far_scale == 1.0
+    # a whole saved run config, as darenerf-eval and --resume read it
+    cfg = registry.method("darenerf").make_config("quick", default_scene_info("dynamic"))
+    cfg = dataclasses.replace(cfg, dataparser=PlenopticDataParserConfig(data="scene"))
+    d = json.loads(json.dumps(serialize.to_dict(cfg)))
+    assert serialize.from_dict(TrainConfig, d).dataparser.world_far_scale == 1.1
+    del d["dataparser"]["world_far_scale"]
+    assert serialize.from_dict(TrainConfig, d).dataparser.world_far_scale == 1.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -116,6 +117,13 @@ def test_evaluation_keeps_the_ray_space_the_run_was_trained_in(tmp_path):
     loaded = load_run(run, device="cpu")
     assert loaded.pipeline.datamanager.plan.ndc
     assert loaded.config.datamanager.ndc == "on"
+    # the world-space box is said in the components only where the rays use it
+    from darenerf_plugin.engine.pipeline import Pipeline
+
+    assert "scene box" not in {c["component"] for c in components}
+    world = dataclasses.replace(loaded.config, datamanager=dataclasses.replace(loaded.config.datamanager, ndc="off"))
+    box = next(c for c in Pipeline(world, torch.device("cpu"), training=False).components if c.component == "scene box")
+    assert "far 1.1 x the farthest" in box.why and "inside it" in box.why
 
     # a checkpoint written before ray spaces were recorded: NDC went to every forward-facing capture then
     path = run / "checkpoints" / "step-000000002.pt"

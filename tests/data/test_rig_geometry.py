@@ -208,27 +208,33 @@ def test_world_depth_range_scales_only_the_far_bound():
 
 
 def test_world_far_scale_puts_the_farthest_surface_inside_the_box(tmp_path):
-    """At the default the back wall (the farthest content, the 99.9 % depth bound) lies on the box's far face; with
-    world_far_scale 1.2 it lies inside, a margin of about a fifth of its depth behind it."""
+    """At world_far_scale 1 the back wall (the farthest content, the 99.9 % depth bound) lies on the box's far face;
+    at the default 1.1 it lies inside, a margin of a tenth of its depth behind it, and at 1.2 a fifth."""
     c2w, box, wall_y, _ = RIGS["kitchen"]
     pts = content_points(*box, wall_y=wall_y)
     root = tmp_path / "scene"
     write_rig(root, c2w, pts)
     out = {}
-    for scale in (1.0, 1.2):
-        parser = PlenopticDataParserConfig(data=root, cache_root=tmp_path / "cache", world_far_scale=scale).setup()
+    for scale in (1.0, None, 1.2):
+        extra = {} if scale is None else {"world_far_scale": scale}
+        parser = PlenopticDataParserConfig(data=root, cache_root=tmp_path / "cache", **extra).setup()
         train = parser.get_outputs("train")
         out[scale] = (train.scene_box.double().numpy(), train.far, train.cameras.c2w[0].double().numpy(),
-                      float(train.metadata["scale"]))
-    (b1, far1, m, norm), (b2, far2, _, _) = out[1.0], out[1.2]
-    assert far2 == pytest.approx(1.2 * far1)
+                      float(train.metadata["scale"]), train.metadata["world_box"])
+    (b1, far1, m, norm, note1), (b2, far2, _, _, _) = out[1.0], out[1.2]
+    bd, fard, _, _, noted = out[None]
+    assert far2 == pytest.approx(1.2 * far1) and fard == pytest.approx(1.1 * far1)
     assert (b2[0] <= b1[0] + 1e-9).all() and (b2[1] >= b1[1] - 1e-9).all()  # the box only grows
     # the recentred cameras look along world -z: the far face's depth from a training camera, against the wall's
     # (the largest 99.9 % depth bound, in the parser's normalised units)
     bounds_far = float(np.load(root / "poses_bounds.npy")[:, -1].max())
     wall_depth = norm * bounds_far
-    face1, face2 = m[2, 3] - b1[0, 2], m[2, 3] - b2[0, 2]
+    face1, face2, faced = m[2, 3] - b1[0, 2], m[2, 3] - b2[0, 2], m[2, 3] - bd[0, 2]
     assert face1 == pytest.approx(wall_depth, rel=0.05)  # on the wall (the tilted frusta reach a little beyond)
     assert face2 == pytest.approx(1.2 * face1, rel=0.01) and face2 > 1.15 * wall_depth
+    assert faced == pytest.approx(1.1 * face1, rel=0.01) and faced > 1.05 * wall_depth
+    # components.json says which: on the far face at 1, inside at the default
+    assert "far 1 x" in note1[1] and "on its far face" in note1[1]
+    assert "far 1.1 x" in noted[1] and "inside it" in noted[1]
     with pytest.raises(DataError, match="world_far_scale"):
         PlenopticDataParserConfig(data=root, world_far_scale=0.9).setup()

@@ -295,8 +295,10 @@ def test_world_space_box_and_bounds_when_ndc_is_off(scene):
 
 
 def test_world_far_scale_deepens_the_box_and_the_far_distance(scene):
-    base = parse(scene["root"], pose_source="colmap")
+    base = parse(scene["root"], pose_source="colmap", world_far_scale=1.0)
     deep = parse(scene["root"], pose_source="colmap", world_far_scale=1.5)
+    default = parse(scene["root"], pose_source="colmap")
+    assert default.far == pytest.approx(1.1 * base.far)  # the default puts the farthest surface inside the box
     assert deep.near == pytest.approx(base.near) and deep.far == pytest.approx(1.5 * base.far)
     b0, b1 = base.scene_box.numpy(), deep.scene_box.numpy()
     assert (b1[0] <= b0[0] + 1e-6).all() and (b1[1] >= b0[1] - 1e-6).all()
