@@ -148,16 +148,27 @@ def test_resume_refuses_another_ray_space_and_accepts_older_configs(tmp_path):
             str(run), "--preset", "quick", "--device", "cpu", "--checkpoint-every", "1"]
     subprocess.run(base + ["--max-steps", "1"], check=True, capture_output=True)  # NDC: 10 >= 10 positions
     cfg = json.loads((run / "config.json").read_text())
-    del cfg["datamanager"]["ndc_min_cameras"]  # as written by a version without the field
+    del cfg["datamanager"]["ndc_min_cameras"]  # as written by a version without the fields
+    del cfg["dataparser"]["world_far_scale"]
     (run / "config.json").write_text(json.dumps(cfg))
-    subprocess.run(base + ["--max-steps", "2", "--resume"], check=True, capture_output=True)
+    for path in (run / "checkpoints").glob("step-*.pt"):  # the checkpoints record the same config
+        data = torch.load(path, weights_only=True)
+        recorded = json.loads(data["config"])
+        del recorded["dataparser"]["world_far_scale"]
+        data["config"] = json.dumps(recorded)
+        torch.save(data, path)
+    # that version's box ended at the far bound: today's default 1.1 is another run, said by name
+    res = subprocess.run(base + ["--max-steps", "2", "--resume"], capture_output=True, text=True)
+    assert res.returncode != 0 and "Traceback" not in res.stderr and "world_far_scale" in res.stderr
+    subprocess.run(base + ["--max-steps", "2", "--resume", "--dataparser.world-far-scale", "1"], check=True,
+                   capture_output=True)
     assert (run / "checkpoints" / "step-000000002.pt").is_file()
 
     cfg = json.loads((run / "config.json").read_text())
     cfg["datamanager"]["ndc_min_cameras"] = 11
     (run / "config.json").write_text(json.dumps(cfg))
-    res = subprocess.run(base + ["--max-steps", "3", "--resume", "--datamanager.ndc-min-cameras", "11"],
-                         capture_output=True, text=True)
+    res = subprocess.run(base + ["--max-steps", "3", "--resume", "--datamanager.ndc-min-cameras", "11",
+                                 "--dataparser.world-far-scale", "1"], capture_output=True, text=True)
     assert res.returncode != 0 and "Traceback" not in res.stderr
     assert "trained with NDC rays" in res.stderr and "--datamanager.ndc on" in res.stderr
     assert not (run / "checkpoints" / "step-000000003.pt").exists()
