@@ -76,6 +76,14 @@ class VideoWriter:
         self._tmp.replace(self.path)
         return self.path
 
+    def abort(self) -> None:
+        """Interrupted or failed: the half-written video is removed, never renamed into place."""
+        if self._writer is not None:
+            try:
+                self._writer.close()
+            finally:
+                self._tmp.unlink(missing_ok=True)
+
 
 @dataclasses.dataclass
 class RenderOptions:
@@ -129,6 +137,14 @@ class FrameWriter:
         videos = [v.close() for v in self.videos.values()]
         return self.written + [v for v in videos if v is not None]
 
+    def __enter__(self) -> "FrameWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:  # a signal or an error mid-sequence: no torn video is left (the PNGs are atomic)
+            for v in self.videos.values():
+                v.abort()
+
 
 def frame_outputs(loaded: LoadedRun, out: dict[str, torch.Tensor], h: int, w: int) -> dict[str, torch.Tensor]:
     """The renderer's flat outputs as images on the CPU: rgb (H, W, 3), depth and accumulation (H, W)."""
@@ -144,14 +160,14 @@ def render_test_views(loaded: LoadedRun, out: Path, options: RenderOptions) -> l
     dm = loaded.pipeline.datamanager
     names = dm.test.image_names  # type: ignore[union-attr]
     h, w = dm.test.images.hw  # type: ignore[union-attr]
-    writer = FrameWriter(out, "test", options)
+    with FrameWriter(out, "test", options) as writer:
 
-    def save(i: int, outputs: dict[str, torch.Tensor], gt: torch.Tensor) -> None:
-        writer.add(Path(names[i]).stem, frame_outputs(loaded, outputs, h, w), gt)
+        def save(i: int, outputs: dict[str, torch.Tensor], gt: torch.Tensor) -> None:
+            writer.add(Path(names[i]).stem, frame_outputs(loaded, outputs, h, w), gt)
 
-    evaluate_images(loaded.pipeline.model, dm, None, (), chunk=options.chunk, on_outputs=save,
-                    progress="render test views")
-    return writer.close()
+        evaluate_images(loaded.pipeline.model, dm, None, (), chunk=options.chunk, on_outputs=save,
+                        progress="render test views")
+        return writer.close()
 
 
 @torch.no_grad()
@@ -163,12 +179,13 @@ def render_time_sweep(loaded: LoadedRun, out: Path, options: RenderOptions, fram
     assert test is not None and test.cameras.times is not None
     cam = test.cameras[view]
     h, w = test.images.hw
-    writer = FrameWriter(out, "time_sweep", options)
-    for k, t in enumerate(track(torch.linspace(0, 1, frames).tolist(), "render time sweep")):
-        cam_t = dataclasses.replace(cam, times=torch.tensor([t], dtype=torch.float32))
-        batch = dm.rays_for_camera(cam_t, h, w, test)
-        writer.add(f"t{k:04d}", frame_outputs(loaded, loaded.pipeline.model.render(batch, chunk=options.chunk), h, w))
-    return writer.close()
+    with FrameWriter(out, "time_sweep", options) as writer:
+        for k, t in enumerate(track(torch.linspace(0, 1, frames).tolist(), "render time sweep")):
+            cam_t = dataclasses.replace(cam, times=torch.tensor([t], dtype=torch.float32))
+            batch = dm.rays_for_camera(cam_t, h, w, test)
+            writer.add(f"t{k:04d}",
+                       frame_outputs(loaded, loaded.pipeline.model.render(batch, chunk=options.chunk), h, w))
+        return writer.close()
 
 
 def path_times(path: CameraPath, mode: str, fixed: float) -> np.ndarray:
@@ -193,15 +210,15 @@ def render_camera_path(loaded: LoadedRun, path: CameraPath, out: Path, name: str
     dm = loaded.pipeline.datamanager
     data = dm.train
     times = path_times(path, time_mode, fixed_time) if data.cameras.times is not None else None
-    writer = FrameWriter(out, name, options)
     h, w = path.height, path.width
-    for i in track(range(len(path)), f"render {name}"):
-        cam = Cameras(
-            c2w=torch.from_numpy(path.c2w[i : i + 1]).float(),
-            fx=torch.tensor([path.fx[i]], dtype=torch.float32), fy=torch.tensor([path.fy[i]], dtype=torch.float32),
-            cx=torch.tensor([path.cx[i]], dtype=torch.float32), cy=torch.tensor([path.cy[i]], dtype=torch.float32),
-            width=torch.tensor([w]), height=torch.tensor([h]),
-            times=None if times is None else torch.tensor([times[i]], dtype=torch.float32))
-        batch = dm.rays_for_camera(cam, h, w, data)
-        writer.add(f"{i:05d}", frame_outputs(loaded, loaded.pipeline.model.render(batch, chunk=options.chunk), h, w))
-    return writer.close()
+    with FrameWriter(out, name, options) as writer:
+        for i in track(range(len(path)), f"render {name}"):
+            cam = Cameras(
+                c2w=torch.from_numpy(path.c2w[i : i + 1]).float(),
+                fx=torch.tensor([path.fx[i]], dtype=torch.float32), fy=torch.tensor([path.fy[i]], dtype=torch.float32),
+                cx=torch.tensor([path.cx[i]], dtype=torch.float32), cy=torch.tensor([path.cy[i]], dtype=torch.float32),
+                width=torch.tensor([w]), height=torch.tensor([h]),
+                times=None if times is None else torch.tensor([times[i]], dtype=torch.float32))
+            batch = dm.rays_for_camera(cam, h, w, data)
+            writer.add(f"{i:05d}", frame_outputs(loaded, loaded.pipeline.model.render(batch, chunk=options.chunk), h, w))
+        return writer.close()
