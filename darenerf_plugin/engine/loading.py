@@ -13,6 +13,7 @@ from darenerf_plugin.engine.pipeline import Pipeline, resolve_device
 from darenerf_plugin.engine.run_dir import load_run_config
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.utils import heap
 
 
 @dataclasses.dataclass
@@ -52,6 +53,7 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None) ->
             dm = dataclasses.replace(config.datamanager, ndc_min_cameras=0)
         config = dataclasses.replace(config, datamanager=dm)
     torch.manual_seed(config.seed)
+    heap.configure(config.cpu_heap)
     pipeline = Pipeline(config, dev, training=False)
     ckpt.check_matches(path, data, saved_config, pipeline.model)
     ckpt.load_model_state(pipeline.model, data["model"], source=path)

@@ -13,6 +13,7 @@ from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError
 from darenerf_plugin.kernels import native
 from darenerf_plugin.models.base import Model, ModelContext
+from darenerf_plugin.utils import heap
 
 
 @dataclasses.dataclass
@@ -88,4 +89,8 @@ class Pipeline:
         world_box = self.train.metadata.get("world_box")
         if world_box and not self.datamanager.plan.ndc:  # the forward-facing parsers' box, used without NDC only
             comps.append(Component("scene box", *world_box))
+        if self.device.type == "cpu":
+            comps.append(Component("cpu heap", heap.current(), f"--cpu-heap {self.config.cpu_heap}: freed step "
+                                   "buffers reused, not faulted in again from the OS each step"
+                                   if self.config.cpu_heap == "keep" else f"--cpu-heap {self.config.cpu_heap}"))
         return comps

@@ -28,9 +28,9 @@ from darenerf_plugin.utils.locks import FileLock, LockHeld
 CONFIG_FILE = "config.json"
 LOCK_FILE = "train.lock"
 # fields that may differ between the original command and its --resume
-RESUME_FREE = {"resume", "output_dir", "threads", "device", "log_every", "eval_every", "eval_images", "max_steps",
-               "checkpoint_every", "keep_checkpoints", "keep_optimizer_states", "eval_chunk", "train_chunk", "viewer",
-               "viewer_port", "viewer_host", "preset_why"}
+RESUME_FREE = {"resume", "output_dir", "threads", "cpu_heap", "device", "log_every", "eval_every", "eval_images",
+               "max_steps", "checkpoint_every", "keep_checkpoints", "keep_optimizer_states", "eval_chunk", "train_chunk",
+               "viewer", "viewer_port", "viewer_host", "preset_why"}
 
 
 def default_run_dir(config: TrainConfig) -> Path:

@@ -14,6 +14,7 @@ from darenerf_plugin.data.datamanager import DataManagerConfig
 from darenerf_plugin.data.dataparser import DataParserConfig
 from darenerf_plugin.models.base import ModelConfig
 from darenerf_plugin.models.radiance import RadianceModelConfig
+from darenerf_plugin.utils.heap import CpuHeap
 
 
 @dataclasses.dataclass
@@ -87,6 +88,10 @@ class TrainConfig:
     """Seed of every random choice (initialisation, ray batches, sample jitter)."""
     threads: int = 0
     """CPU threads for torch (0 = torch's default)."""
+    cpu_heap: CpuHeap = "keep"
+    """CPU memory between steps: 'keep' reuses freed buffers of up to 1 GiB instead of returning them to the OS,
+    which would fault every page of the next step's tensors in again (glibc only; about half of a CPU render's
+    time on a video scene); 'system' leaves the C library's defaults. Results are the same either way."""
     checkpoint_every: int = 1000
     """Write a checkpoint every N steps (and always at the end and on SIGINT / SIGTERM)."""
     keep_checkpoints: int = 3

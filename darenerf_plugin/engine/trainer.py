@@ -26,6 +26,7 @@ from darenerf_plugin.engine.run_dir import prepare_run_dir
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError, RunWarning, TrainingDiverged, UserError
 from darenerf_plugin.utils.locks import FileLock
+from darenerf_plugin.utils import heap
 
 
 # Samples per training pass on CPU with train_chunk -1. One pass over 4096 rays x 440 samples makes per-sample
@@ -64,6 +65,7 @@ class Trainer:
         self.dist, self.device = ddp.setup(config.device)
         if config.threads > 0:
             torch.set_num_threads(config.threads)
+        heap.configure(config.cpu_heap)
         world = self.dist.world_size
         if config.datamanager.batch_size % world:
             raise ConfigError(f"--datamanager.batch-size {config.datamanager.batch_size} must be divisible by the "

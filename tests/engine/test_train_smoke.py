@@ -11,6 +11,7 @@ from darenerf_plugin import registry
 from darenerf_plugin.launch import build_config
 from darenerf_plugin.engine.trainer import Trainer
 from darenerf_plugin.models.radiance import RadianceModelConfig
+from darenerf_plugin.utils import heap
 
 CASES = [(m, kind) for m in registry.names(registry.METHOD_GROUP)
          for kind in registry.method(m).scene_kinds]
@@ -41,3 +42,5 @@ def test_method_trains_two_steps(method, kind, static_scene, dynamic_scene, tmp_
     comps = {c["component"]: c for c in json.loads((run / "components.json").read_text())}
     assert ("spatio-temporal" in comps["field"]["why"]) == (kind == "dynamic")
     assert comps["background"]["choice"] == "white"
+    # the process heap this CPU run trained with, as the heap module reports it
+    assert comps["cpu heap"]["choice"] == heap.current() and "--cpu-heap keep" in comps["cpu heap"]["why"]
