@@ -56,39 +56,45 @@ def _wait(proc: subprocess.Popen) -> dict:
             "max_rss_mb": usage.ru_maxrss / 1024}
 
 
-def render_once(run: Path, mode: str, images: int, threads: int) -> dict:
-    proc = subprocess.Popen([sys.executable, "-c", RENDER_CHILD, str(run), mode, str(images), str(threads)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    out = proc.stdout.read() if proc.stdout else ""
-    err = proc.stderr.read() if proc.stderr else ""
-    res = _wait(proc)
+def _start(cmd: list[str], log: Path) -> subprocess.Popen:
+    """A child whose output goes to a file (pipes read after os.wait4 could fill and block it)."""
+    with open(log, "w") as f:
+        return subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT)
+
+
+def _finish(proc: subprocess.Popen, log: Path, what: str) -> dict:
+    usage = _wait(proc)
     if proc.returncode != 0:
-        raise SystemExit(f"render child ({mode}) failed:\n{err}")
-    data = json.loads(out.strip().splitlines()[-1])
+        raise SystemExit(f"{what} failed:\n{log.read_text()[-4000:]}")
+    return usage
+
+
+def render_once(run: Path, mode: str, images: int, threads: int, tmp: Path) -> dict:
+    log = tmp / f"render-{mode}.log"
+    proc = _start([sys.executable, "-c", RENDER_CHILD, str(run), mode, str(images), str(threads)], log)
+    res = _finish(proc, log, f"render child ({mode})")
+    data = json.loads(log.read_text().strip().splitlines()[-1])
     res["rays_per_sec"] = data["rays"] / data["seconds"]
     return res
 
 
-def train_pair(args: argparse.Namespace, extra: list[str]) -> dict[str, dict]:
+def train_pair(args: argparse.Namespace, extra: list[str], tmp: Path) -> dict[str, dict]:
     exe = str(Path(sys.executable).parent / "darenerf-train")
-    with tempfile.TemporaryDirectory(prefix="bench_cpu_heap_") as tmp:
-        procs = {}
-        for mode in MODES:
-            cmd = [exe, args.method, "--data", str(args.data), "--output-dir", f"{tmp}/{mode}", "--cpu-heap", mode,
-                   "--max-steps", str(args.train_steps), "--threads", str(args.threads), "--eval-images", "0",
-                   "--seed", str(args.seed), *extra]
-            procs[mode] = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        res = {}
-        for mode, proc in procs.items():
-            usage = _wait(proc)
-            if proc.returncode != 0:
-                raise SystemExit(f"training ({mode}) failed:\n{proc.stderr.read() if proc.stderr else ''}")
-            rows = [json.loads(x) for x in Path(f"{tmp}/{mode}/metrics.jsonl").read_text().splitlines() if x.strip()]
-            last = [r for r in rows if "wall_seconds" in r and "loss" in r][-1]
-            usage["train_seconds"] = last["wall_seconds"]
-            usage["final_train_psnr"] = last.get("train_psnr")
-            res[mode] = usage
-        return res
+    procs = {}
+    for mode in MODES:
+        cmd = [exe, args.method, "--data", str(args.data), "--output-dir", str(tmp / mode), "--cpu-heap", mode,
+               "--max-steps", str(args.train_steps), "--threads", str(args.threads), "--eval-images", "0",
+               "--seed", str(args.seed), *extra]
+        procs[mode] = _start(cmd, tmp / f"train-{mode}.log")
+    res = {}
+    for mode, proc in procs.items():
+        usage = _finish(proc, tmp / f"train-{mode}.log", f"training ({mode})")
+        rows = [json.loads(x) for x in (tmp / mode / "metrics.jsonl").read_text().splitlines() if x.strip()]
+        last = [r for r in rows if "wall_seconds" in r and "loss" in r][-1]
+        usage["train_seconds"] = last["wall_seconds"]
+        usage["final_train_psnr"] = last.get("train_psnr")
+        res[mode] = usage
+    return res
 
 
 def main() -> None:
@@ -108,11 +114,13 @@ def main() -> None:
     args = ap.parse_args(argv)
     out: dict = {"load_average_at_start": [round(v, 2) for v in os.getloadavg()], "args": vars(args) | {"extra": extra}}
     rows = []
+    tmp_dir = tempfile.TemporaryDirectory(prefix="bench_cpu_heap_")
+    tmp = Path(tmp_dir.name)
     if args.run is not None:
         runs: dict[str, list[dict]] = {m: [] for m in MODES}
         for _ in range(args.repeats):
             for mode in MODES:
-                runs[mode].append(render_once(args.run, mode, args.images, args.threads))
+                runs[mode].append(render_once(args.run, mode, args.images, args.threads, tmp))
         out["render"] = runs
         med = {m: {k: statistics.median(r[k] for r in runs[m]) for k in runs[m][0]} for m in MODES}
         for m in MODES:
@@ -121,7 +129,7 @@ def main() -> None:
         out["render_speedup"] = med["keep"]["rays_per_sec"] / med["system"]["rays_per_sec"]
     if args.data is not None and args.train_steps > 0:
         t0 = time.perf_counter()
-        pair = train_pair(args, extra)
+        pair = train_pair(args, extra, tmp)
         out["train"] = pair
         for m in MODES:
             rows.append([f"train {args.method} {args.data.name}, {args.train_steps} steps", m,
@@ -136,6 +144,7 @@ def main() -> None:
         if k in out:
             print(f"{k.replace('_', ' ')} (keep over system): {out[k]:.2f}x")
     benchlib.write_json(args.json, out)
+    tmp_dir.cleanup()
 
 
 if __name__ == "__main__":

@@ -90,7 +90,7 @@ class Pipeline:
         if world_box and not self.datamanager.plan.ndc:  # the forward-facing parsers' box, used without NDC only
             comps.append(Component("scene box", *world_box))
         if self.device.type == "cpu":
-            comps.append(Component("cpu heap", heap.current(), f"--cpu-heap {self.config.cpu_heap}: freed step "
-                                   "buffers reused, not faulted in again from the OS each step"
-                                   if self.config.cpu_heap == "keep" else f"--cpu-heap {self.config.cpu_heap}"))
+            why = {"keep": ": freed step buffers reused, not faulted in again from the OS each step", "system": ""}
+            comps.append(Component("cpu heap", heap.current(),
+                                   f"--cpu-heap {self.config.cpu_heap}{why[self.config.cpu_heap]}"))
         return comps

@@ -3,8 +3,8 @@
 A training step or a rendered chunk allocates per-sample tensors of tens to hundreds of MB and frees them before
 the next one. glibc serves an allocation above its mmap threshold (128 KiB, adapting upward to at most 32 MiB)
 with a fresh mapping and unmaps it on free, so every step faults each of its pages in again, zero-filled by the
-kernel. On a video run this was half of a test render's time (457k minor page faults and 1.4 s of system time in
-3.1 s for one 128x96 image; BENCHMARKS.md, "The CPU heap"). With the mmap and trim thresholds at
+kernel. On a video run that was about half of a test render's time (1.1 M minor page faults and 3.7 s of system
+time for two 128x96 frames; BENCHMARKS.md, "The CPU heap"). With the mmap and trim thresholds at
 :data:`KEEP_BYTES`, buffers below that come from the heap and stay mapped when freed, and the next step reuses
 them. The cost: the process keeps up to that much freed memory instead of returning it, which is the peak a step
 reaches anyway.
@@ -17,6 +17,7 @@ variables, nothing is changed.
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 from typing import Literal
 
@@ -36,6 +37,7 @@ USER_TUNING_ENV = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_T
 _state: dict[str, str | None] = {"mode": None}
 
 
+@functools.cache
 def _glibc() -> ctypes.CDLL | None:
     try:
         libc = ctypes.CDLL(None)
@@ -61,14 +63,12 @@ def configure(mode: CpuHeap) -> str:
     libc = _glibc()
     if user_tuned() or libc is None:
         return current()
-    if _state["mode"] != mode:
+    # "system" in a process never set to "keep" has nothing to undo: glibc's own (dynamic) thresholds still hold
+    if _state["mode"] != mode and not (mode == "system" and _state["mode"] is None):
         value = KEEP_BYTES if mode == "keep" else GLIBC_DEFAULT_BYTES
-        if mode == "system" and _state["mode"] is None:
-            pass  # never changed: glibc's own (dynamic) thresholds are still in place
-        elif not (libc.mallopt(M_MMAP_THRESHOLD, value) and libc.mallopt(M_TRIM_THRESHOLD, value)):
-            _state["mode"] = "refused"
-            return current()
-        _state["mode"] = mode
+        ok = libc.mallopt(M_MMAP_THRESHOLD, value) and libc.mallopt(M_TRIM_THRESHOLD, value)
+        mode = mode if ok else "refused"
+    _state["mode"] = mode
     return current()
 
 
