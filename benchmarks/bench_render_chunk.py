@@ -30,14 +30,7 @@ def logged_train_rays_per_sec(run: Path) -> float | None:
 def bench_run(run: Path, args: argparse.Namespace) -> dict:
     import torch
 
-    from darenerf_plugin.engine.evaluate import evenly_spaced
-    from darenerf_plugin.engine.loading import load_run
-
-    loaded = load_run(run, device=args.device)
-    model, dm = loaded.pipeline.model, loaded.pipeline.datamanager
-    model.eval()
-    ids = evenly_spaced(dm.num_eval_images(), args.images)
-    batches = [dm.eval_image(i)[0] for i in ids]
+    loaded, model, batches = benchlib.load_test_batches(run, args.device, args.images)
     rays = sum(len(b) for b in batches)
     device = next(model.parameters()).device
     seconds: dict[int, list[float]] = {c: [] for c in args.chunks}

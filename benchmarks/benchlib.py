@@ -162,6 +162,18 @@ def logged(run: Path, key: str) -> dict[int, float]:
     return out
 
 
+def load_test_batches(run: Path, device: str, images: int) -> tuple[Any, Any, list[Any]]:
+    """A trained run loaded for rendering: (the loaded run, its model in eval mode, the ray batches of ``images``
+    evenly spaced test images)."""
+    from darenerf_plugin.engine.evaluate import evenly_spaced
+    from darenerf_plugin.engine.loading import load_run
+
+    loaded = load_run(run, device=device)
+    model, dm = loaded.pipeline.model, loaded.pipeline.datamanager
+    model.eval()
+    return loaded, model, [dm.eval_image(i)[0] for i in evenly_spaced(dm.num_eval_images(), images)]
+
+
 def write_json(path: Path | None, obj: Any) -> None:
     if path is None:
         return

@@ -8,6 +8,7 @@ pixel whose ray hits the scene box).
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Annotated, Literal
 
 import numpy as np
@@ -21,7 +22,7 @@ from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataparserOutputs
 from darenerf_plugin.data.images import SubsetSource
 from darenerf_plugin.data.samplers import PixelSamplerConfig, SamplerContext, UniformPixelSamplerConfig, sampler_choices
-from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.errors import ConfigError, RunWarning
 from darenerf_plugin.kernels.rays import ndc_rays, pixel_rays, ray_box_intersect
 
 Background = Literal["auto", "white", "black", "random", "none"]
@@ -122,6 +123,14 @@ def distinct_camera_positions(c2w: Tensor, rel_tol: float = 1e-4) -> int:
 def plan_rays(config: DataManagerConfig, train: DataparserOutputs) -> RayPlan:
     """Decide NDC and background compositing from the scene's properties (the data decides; flags can force)."""
     notes = []
+    n_train = len(train.cameras.c2w)
+    if n_train > 1 and distinct_camera_positions(train.cameras.c2w) == 1:
+        # a panorama or a tripod video: every ray of a scene point starts at the same centre, so nothing fixes its
+        # depth and the planes can fit the images at any depth; the run trains, but novel views will not hold
+        warnings.warn(f"all {n_train} training cameras of {train.family} data sit at one position: no parallax, "
+                      "so the scene's depth is not constrained and views away from that position will be wrong",
+                      RunWarning, stacklevel=2)
+        notes.append(("parallax", "none", f"all {n_train} training cameras at one position"))
     if config.ndc_min_cameras < 0:
         raise ConfigError(f"--datamanager.ndc-min-cameras must be >= 0, got {config.ndc_min_cameras}")
     if config.ndc == "auto":

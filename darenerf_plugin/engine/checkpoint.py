@@ -195,14 +195,15 @@ def newest_readable(run: Path, map_location: str | torch.device = "cpu",
 
 
 def differences(saved: Any, current: Any, ignore: Iterable[str] = (), prefix: str = "") -> list[str]:
-    """Dotted names of the fields where two serialised configs differ (top-level names in ``ignore`` skipped)."""
+    """Dotted names of the fields where two serialised configs differ (the dotted names in ``ignore`` skipped, e.g.
+    ``threads`` or ``model.render_early_stop``)."""
     ignore = set(ignore)
     if isinstance(saved, dict) and isinstance(current, dict):
         out = []
         for k in sorted(set(saved) | set(current)):
-            if not prefix and k in ignore:
+            if f"{prefix}{k}" in ignore:
                 continue
-            out += differences(saved.get(k), current.get(k), (), f"{prefix}{k}.")
+            out += differences(saved.get(k), current.get(k), ignore, f"{prefix}{k}.")
         return out
     return [] if saved == current else [prefix.rstrip(".")]
 
@@ -224,6 +225,8 @@ def with_defaults(saved: dict[str, Any]) -> dict[str, Any]:
 IDENTITY = ("method_name", "data", "dataparser", "model")
 """The config fields that make a checkpoint belong to a run: the method, the scene (folder and dataparser
 settings) and the model (field, plane type, sizes, schedules). Schedules, logging and data sampling may change."""
+IDENTITY_FREE = ("model.render_early_stop",)
+"""Model fields that only evaluation and rendering read: no part of what a checkpoint holds."""
 
 
 def check_matches(path: Path, data: dict[str, Any], config: dict[str, Any], model: nn.Module) -> None:
@@ -247,7 +250,7 @@ def check_matches(path: Path, data: dict[str, Any], config: dict[str, Any], mode
         if not isinstance(saved, dict):
             raise CheckpointError(path, "config", "the recorded run config is not a JSON object")
         saved = with_defaults(saved)
-        diff = differences({k: saved.get(k) for k in IDENTITY}, {k: config.get(k) for k in IDENTITY})
+        diff = differences({k: saved.get(k) for k in IDENTITY}, {k: config.get(k) for k in IDENTITY}, IDENTITY_FREE)
         if diff:
             raise CheckpointError(path, "config", f"written by a different run: differs in {', '.join(diff[:6])}"
                                                   + (" ..." if len(diff) > 6 else ""))

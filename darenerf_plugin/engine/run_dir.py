@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 
 from darenerf_plugin.configs import serialize
-from darenerf_plugin.engine.checkpoint import differences, list_checkpoints
+from darenerf_plugin.engine.checkpoint import IDENTITY_FREE, differences, list_checkpoints
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import FileError, UserError
 from darenerf_plugin.utils.locks import FileLock, LockHeld
@@ -30,7 +30,8 @@ LOCK_FILE = "train.lock"
 # fields that may differ between the original command and its --resume
 RESUME_FREE = {"resume", "output_dir", "threads", "cpu_heap", "device", "log_every", "eval_every", "eval_images",
                "max_steps", "checkpoint_every", "keep_checkpoints", "keep_optimizer_states", "eval_chunk", "train_chunk",
-               "viewer", "viewer_port", "viewer_host", "preset_why"}
+               "viewer", "viewer_port", "viewer_host", "preset_why",
+               *IDENTITY_FREE}
 
 
 def default_run_dir(config: TrainConfig) -> Path:

@@ -36,7 +36,7 @@ from darenerf_plugin.configs.base import builds
 from darenerf_plugin.configs.checks import at_least
 from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext, registered_name
 from darenerf_plugin.fields.mlp import ColorMLP, ColorMLPConfig
-from darenerf_plugin.kernels.plane_sampling import sample_plane_pairs
+from darenerf_plugin.kernels.plane_sampling import PairTable, pair_table, sample_plane_pairs
 from darenerf_plugin.kernels.regularizers import total_variation
 from darenerf_plugin.planes.base import PlaneParam, PlaneParamConfig, Window, resample_plane
 from darenerf_plugin.planes.dense import DensePlaneConfig, DensePlanes
@@ -109,6 +109,10 @@ class PlaneFieldState:
 
     planes: dict[str, list[Tensor]]
     partners: dict[str, list[Tensor]]
+    tables: dict[tuple[str, tuple[int, ...]], PairTable] = dataclasses.field(default_factory=dict)
+    """Stacked row tables of the plane pairs, kept while no gradient is computed (a render samples the same planes
+    in every chunk, and the early-stop march in every segment). Never filled under autograd: a table
+    in the graph of one pass cannot be shared by the next pass's backward."""
 
 
 @builds(PlaneFieldConfig)
@@ -188,7 +192,9 @@ class PlaneField(Field):
         tcol = t if (self.dynamic and t is not None) else x.new_zeros(x.shape[0], 1)
         points = torch.cat([x, tcol], dim=-1)
         partner_axes = [(3, v) for v in PARTNER_AXES]
-        return _sample_pairs(state.planes[group], state.partners[group], points, list(PLANE_AXES), partner_axes)
+        cache = None if torch.is_grad_enabled() else state.tables
+        return _sample_pairs(state.planes[group], state.partners[group], points, list(PLANE_AXES), partner_axes,
+                             cache, group)
 
     def time_knots(self) -> int:
         # the ZT / YT / XT planes are sampled with align_corners=True: node i of T sits at t = -1 + 2 i / (T - 1)
@@ -282,16 +288,24 @@ class PlaneField(Field):
 
 
 def _sample_pairs(planes: list[Tensor], partners: list[Tensor], points: Tensor, axes_p: list[tuple[int, int]],
-                  axes_q: list[tuple[int, int]]) -> list[Tensor]:
-    """f_k = P_k * Q_k for each pair, batching pairs with equal channel counts into one fused call."""
+                  axes_q: list[tuple[int, int]], cache: dict | None = None, group: str = "") -> list[Tensor]:
+    """f_k = P_k * Q_k for each pair, batching pairs with equal channel counts into one fused call. ``cache``: where
+    to keep each batch's stacked table (under ``(group, pair indices)``) for the next call; None: build it per
+    call."""
     out: list[Tensor | None] = [None] * len(planes)
     by_c: dict[int, list[int]] = {}
     for i, p in enumerate(planes):
         by_c.setdefault(p.shape[1], []).append(i)
     for idx in by_c.values():
         # unbind, not res[j]: indexing K times would make autograd zero-fill and add K full-size gradients
-        res = sample_plane_pairs([planes[i] for i in idx], [partners[i] for i in idx], points,
-                                 [axes_p[i] for i in idx], [axes_q[i] for i in idx]).unbind(0)
+        pa, pb = [planes[i] for i in idx], [partners[i] for i in idx]
+        table = None
+        if cache is not None:
+            table = cache.get((group, tuple(idx)))
+            if table is None:
+                table = cache[(group, tuple(idx))] = pair_table(pa, pb)
+        res = sample_plane_pairs(pa, pb, points, [axes_p[i] for i in idx], [axes_q[i] for i in idx],
+                                 table=table).unbind(0)
         for j, i in enumerate(idx):
             out[i] = res[j]
     return out  # type: ignore[return-value]

@@ -133,6 +133,58 @@ std::vector<torch::Tensor> plane_pair_sample(torch::Tensor table, torch::Tensor 
   return {out, a[1], a[2], a[0], b[1], b[2], b[0]};
 }
 
+// Forward only (no gradient wanted: evaluation, rendering, occupancy updates): the same products, computed in one
+// pass per point from the corner weights held in registers. It writes only ``out``; the autograd path above also
+// writes both factors and the corner indices and weights for its backward, then multiplies in a second pass
+// (with the shared row tables, renders 1.05-1.45x faster: BENCHMARKS.md, "Rendering: the forward-only path"). Each
+// factor sums its four taps in the same order as sample_kernel, so the result is bit-identical to
+// plane_pair_sample's (tested).
+torch::Tensor plane_pair_sample_forward(torch::Tensor table, torch::Tensor points, torch::Tensor axes_a,
+                                        torch::Tensor dims_a, torch::Tensor axes_b, torch::Tensor dims_b) {
+  check(table, "table", 2); check(points, "points", 2);
+  check(axes_a, "axes_a", 2); check(dims_a, "dims_a", 2); check(axes_b, "axes_b", 2); check(dims_b, "dims_b", 2);
+  TORCH_CHECK(points.scalar_type() == table.scalar_type(), "points and table must share a dtype");
+  TORCH_CHECK(axes_a.scalar_type() == torch::kLong && dims_a.scalar_type() == torch::kLong &&
+              axes_b.scalar_type() == torch::kLong && dims_b.scalar_type() == torch::kLong,
+              "axes/dims must be int64");
+  TORCH_CHECK(table.size(0) < (int64_t(1) << 31), "table too large for int32 indices");
+  const int64_t K = axes_a.size(0), P = points.size(0), D = points.size(1), C = table.size(1);
+  TORCH_CHECK(axes_b.size(0) == K && dims_a.size(0) == K && dims_b.size(0) == K, "pairs need K planes per side");
+  auto out = torch::empty({K, P, C}, table.options());
+  AT_DISPATCH_FLOATING_TYPES(table.scalar_type(), "plane_pair_sample_forward", [&] {
+    const scalar_t* tab = table.data_ptr<scalar_t>();
+    const scalar_t* pts = points.data_ptr<scalar_t>();
+    const int64_t* aa = axes_a.data_ptr<int64_t>();
+    const int64_t* da = dims_a.data_ptr<int64_t>();
+    const int64_t* ab = axes_b.data_ptr<int64_t>();
+    const int64_t* db = dims_b.data_ptr<int64_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    at::parallel_for(0, K * P, 2048, [&](int64_t begin, int64_t end) {
+      for (int64_t q = begin; q < end; ++q) {
+        const int64_t k = q / P, p = q % P;
+        int32_t ia[4], ib[4];
+        scalar_t wa[4], wb[4];
+        corners<scalar_t>(pts[p * D + aa[2 * k]], pts[p * D + aa[2 * k + 1]], da[3 * k + 1], da[3 * k + 2],
+                          da[3 * k], ia, wa);
+        corners<scalar_t>(pts[p * D + ab[2 * k]], pts[p * D + ab[2 * k + 1]], db[3 * k + 1], db[3 * k + 2],
+                          db[3 * k], ib, wb);
+        const scalar_t* a0 = tab + int64_t(ia[0]) * C; const scalar_t* a1 = tab + int64_t(ia[1]) * C;
+        const scalar_t* a2 = tab + int64_t(ia[2]) * C; const scalar_t* a3 = tab + int64_t(ia[3]) * C;
+        const scalar_t* b0 = tab + int64_t(ib[0]) * C; const scalar_t* b1 = tab + int64_t(ib[1]) * C;
+        const scalar_t* b2 = tab + int64_t(ib[2]) * C; const scalar_t* b3 = tab + int64_t(ib[3]) * C;
+        scalar_t* oq = o + q * C;
+        for (int64_t c = 0; c < C; ++c) {
+          scalar_t a = 0, b = 0;
+          a += wa[0] * a0[c]; a += wa[1] * a1[c]; a += wa[2] * a2[c]; a += wa[3] * a3[c];
+          b += wb[0] * b0[c]; b += wb[1] * b1[c]; b += wb[2] * b2[c]; b += wb[3] * b3[c];
+          oq[c] = a * b;
+        }
+      }
+    });
+  });
+  return out;
+}
+
 torch::Tensor plane_pair_sample_backward(torch::Tensor grad, torch::Tensor idx_a, torch::Tensor w_a,
                                          torch::Tensor val_a, torch::Tensor idx_b, torch::Tensor w_b,
                                          torch::Tensor val_b, int64_t num_rows) {

@@ -132,6 +132,7 @@ def load() -> Any | None:
             name=name,
             cpp_sources=[src],
             functions=["plane_sample", "plane_sample_backward", "plane_pair_sample", "plane_pair_sample_backward",
+                       "plane_pair_sample_forward",
                        "dtcwt_l1_analysis", "dtcwt_l1_synthesis", "temporal_median_u8", "isg_weights",
                        "ist_weights"],
             extra_cflags=CFLAGS,

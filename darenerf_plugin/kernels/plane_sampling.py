@@ -9,15 +9,19 @@ Two implementations of the same operation:
   their tables. Backends: ``"embedding_bag"`` (pure PyTorch; on CPU 2.4x faster forward plus backward than
   grid_sample, BENCHMARKS.md; its backward sorts the indices), ``"native"`` (the compiled CPU kernel of
   :mod:`.native`, whose backward is a sort-free scatter-add), and ``"auto"`` (native on CPU when it builds,
-  embedding_bag otherwise, which is also the CUDA path). All are tested to agree in value and gradient.
+  embedding_bag otherwise, which is also the CUDA path). All are tested to agree in value and gradient. Without a
+gradient to compute, the native pair sampler runs a forward-only kernel that keeps nothing for a backward
+(bit-identical values; BENCHMARKS.md, "Rendering: the forward-only path").
 
 Coordinates are in [-1, 1]; the first coordinate indexes the width (last) axis, the second the height axis, as in
 grid_sample. With align_corners=True, -1 and 1 fall on the centres of the first and last texels.
 """
 
+import dataclasses
+from typing import Literal
+
 import torch
 import torch.nn.functional as F
-from typing import Literal
 
 from jaxtyping import Float
 from torch import Tensor
@@ -110,26 +114,62 @@ def sample_planes_at(
     points = points.to(planes[0].dtype)
     tables = [plane_table(p) for p in planes]
     table = tables[0] if len(tables) == 1 else torch.cat(tables, dim=0)
-    use_native = backend == "native" or (backend == "auto" and table.device.type == "cpu" and native.available())
-    if use_native:
-        if not native.available():
-            raise RuntimeError("the native plane-sampling kernel could not be built (see the earlier warning)")
-        offsets, dims = 0, []
-        for p in planes:
-            h, w = p.shape[-2:]
-            dims.append((offsets, h, w))
-            offsets += h * w
-        return native.PlaneSample.apply(table, points, torch.tensor(axes, dtype=torch.long),
-                                        torch.tensor(dims, dtype=torch.long))
-    idxs, wts, offset = [], [], 0
-    for plane, (a, b) in zip(planes, axes):
-        h, w = plane.shape[-2:]
-        idx, wt = _corner_indices(points[:, [a, b]], h, w)
-        idxs.append(idx + offset)
-        wts.append(wt)
+    dims = _row_dims(planes)
+    if _use_native(backend, table.device):
+        return native.PlaneSample.apply(table, points, torch.tensor(axes, dtype=torch.long), dims)
+    return _embedding_bag_sample(table, dims, points, axes)
+
+
+def _row_dims(planes: list[Tensor]) -> Tensor:
+    """(K, 3) first row, height and width of each plane in the table that stacks ``planes`` in order."""
+    offset, dims = 0, []
+    for p in planes:
+        h, w = p.shape[-2:]
+        dims.append((offset, h, w))
         offset += h * w
+    return torch.tensor(dims, dtype=torch.long)
+
+
+def _use_native(backend: Backend, device: torch.device) -> bool:
+    use = backend == "native" or (backend == "auto" and device.type == "cpu" and native.available())
+    if use and not native.available():
+        raise RuntimeError("the native plane-sampling kernel could not be built (see the earlier warning)")
+    return use
+
+
+def _embedding_bag_sample(table: Tensor, dims: Tensor, points: Tensor, axes: list[tuple[int, int]]) -> Tensor:
+    """The pure-PyTorch path: (K, P, C) samples of the planes stacked in ``table`` (rows ``dims``)."""
+    idxs, wts = [], []
+    for (a, b), (off, h, w) in zip(axes, dims.tolist()):
+        idx, wt = _corner_indices(points[:, [a, b]], h, w)
+        idxs.append(idx + off)
+        wts.append(wt)
     out = F.embedding_bag(torch.cat(idxs), table, per_sample_weights=torch.cat(wts), mode="sum")
-    return out.view(len(planes), -1, c)
+    return out.view(len(axes), -1, table.shape[1])
+
+
+@dataclasses.dataclass(frozen=True)
+class PairTable:
+    """K plane pairs stacked in one (N, C) row table, as the pair sampler reads them.
+
+    ``dims_a`` / ``dims_b`` (K, 3) hold each plane's first row in ``table`` and its height and width. Built by
+    :func:`pair_table`; a caller that samples the same planes many times without gradients (rendering in chunks)
+    builds it once and passes it to every call instead of re-stacking the planes per call."""
+
+    table: Float[Tensor, "n c"]
+    dims_a: Tensor
+    dims_b: Tensor
+
+
+def pair_table(planes_a: list[Float[Tensor, "1 c _h _w"]], planes_b: list[Float[Tensor, "1 c _h _w"]]) -> PairTable:
+    """Stack K plane pairs (all with the same channel count) into one :class:`PairTable`."""
+    k = len(planes_a)
+    planes = list(planes_a) + list(planes_b)
+    c = planes[0].shape[1]
+    if any(p.shape[1] != c for p in planes) or len(planes_b) != k:
+        raise ValueError("pairs sampled together need K planes on each side with equal channels")
+    dims = _row_dims(planes)
+    return PairTable(torch.cat([plane_table(p) for p in planes], dim=0), dims[:k], dims[k:])
 
 
 def sample_plane_pairs(
@@ -139,37 +179,40 @@ def sample_plane_pairs(
     axes_a: list[tuple[int, int]],
     axes_b: list[tuple[int, int]],
     backend: Backend = "auto",
+    table: PairTable | None = None,
 ) -> Float[Tensor, "k p c"]:
     """Products A_k(u_k) * B_k(v_k) of K plane pairs with equal channel count (HexPlane's multiply fusion).
 
     Equal to ``sample_planes_at(planes_a, ...) * sample_planes_at(planes_b, ...)``; the native backend computes
-    both factors and the product in one op (and its backward in one scatter).
+    both factors and the product in one op (and its backward in one scatter). Without a gradient to compute (grad
+    mode off, or planes that do not require it) the native backend runs its forward-only kernel, which keeps
+    nothing for a backward; the result is bit-identical.
 
     Args:
         planes_a, planes_b: K planes each, (1, C, H, W), all with the same C.
         points: (P, D) coordinates in [-1, 1].
         axes_a, axes_b: the two columns of ``points`` each plane reads.
         backend: see the module docstring.
+        table: :func:`pair_table` of these planes, built once by a caller that samples them repeatedly (None:
+            built here).
 
     Returns:
         (K, P, C).
     """
     k = len(planes_a)
-    planes = list(planes_a) + list(planes_b)
-    c = planes[0].shape[1]
-    if any(p.shape[1] != c for p in planes) or len(planes_b) != k:
-        raise ValueError("pairs sampled together need K planes on each side with equal channels")
-    use_native = backend == "native" or (backend == "auto" and planes[0].device.type == "cpu" and native.available())
-    if not use_native:
-        both = sample_planes_at(planes, points, list(axes_a) + list(axes_b), backend="embedding_bag")
-        return both[:k] * both[k:]
-    points = points.to(planes[0].dtype)
-    table = torch.cat([plane_table(p) for p in planes], dim=0)
-    offsets, dims = 0, []
-    for p in planes:
-        h, w = p.shape[-2:]
-        dims.append((offsets, h, w))
-        offsets += h * w
-    ax = lambda a: torch.tensor(a, dtype=torch.long)  # noqa: E731
-    return native.PlanePairSample.apply(table, points, ax(list(axes_a)), ax(dims[:k]), ax(list(axes_b)),
-                                        ax(dims[k:]))
+    if table is None:
+        table = pair_table(planes_a, planes_b)
+    elif table.dims_a.shape[0] != k or len(planes_b) != k:
+        raise ValueError(f"the pair table holds {table.dims_a.shape[0]} pairs, got {k} and {len(planes_b)} planes")
+    points = points.to(table.table.dtype)
+    if _use_native(backend, table.table.device):
+        ax = lambda a: torch.tensor(a, dtype=torch.long)  # noqa: E731
+        if not (torch.is_grad_enabled() and table.table.requires_grad):
+            return native.load().plane_pair_sample_forward(table.table.contiguous(), points.contiguous(),
+                                                           ax(list(axes_a)), table.dims_a, ax(list(axes_b)),
+                                                           table.dims_b)
+        return native.PlanePairSample.apply(table.table, points, ax(list(axes_a)), table.dims_a, ax(list(axes_b)),
+                                            table.dims_b)
+    both = _embedding_bag_sample(table.table, torch.cat([table.dims_a, table.dims_b]), points,
+                                 list(axes_a) + list(axes_b))
+    return both[:k] * both[k:]

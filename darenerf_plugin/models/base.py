@@ -125,6 +125,11 @@ class Model(nn.Module, abc.ABC):
             return CUDA_RENDER_CHUNK
         return max(64, AUTO_RENDER_SAMPLES // spr)
 
+    def render_state(self) -> Any:
+        """The ``state`` every chunk of one :meth:`render` shares (called without gradients; None: each chunk
+        prepares its own)."""
+        return None
+
     @torch.no_grad()
     def render(self, batch: RayBatch, chunk: int = -1) -> dict[str, Tensor]:
         """Render many rays without gradients, in chunks of ``chunk`` rays (-1: :meth:`render_chunk`)."""
@@ -133,9 +138,10 @@ class Model(nn.Module, abc.ABC):
         elif chunk < 1:
             raise ValueError(f"chunk must be -1 (automatic) or a ray count >= 1, got {chunk}")
         outs: dict[str, list[Tensor]] = {}
+        state = self.render_state()
         for s in range(0, len(batch), chunk):
             n = min(chunk, len(batch) - s)
-            for k, v in self.forward(batch.slice(s, s + chunk), jitter=False).items():
+            for k, v in self.forward(batch.slice(s, s + chunk), jitter=False, state=state).items():
                 # per-ray outputs only (rgb, depth, accumulation ...): not per-batch counts or the decoded state
                 if isinstance(v, Tensor) and v.ndim >= 1 and v.shape[0] == n and not k.startswith("_"):
                     outs.setdefault(k, []).append(v)

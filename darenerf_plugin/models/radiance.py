@@ -30,6 +30,13 @@ from darenerf_plugin.models.base import Loss, Model, ModelConfig, ModelContext, 
 from darenerf_plugin.models.occupancy import OccupancyGrid
 
 
+EARLY_STOP_SEGMENT = 32
+"""Valid samples per ray per density segment of the early-stop march (:attr:`RadianceModelConfig.render_early_stop`):
+short enough that a ray stops soon after its surface, long enough that the per-segment indexing stays small
+against the density it saves (16 and 64 were slower or level: BENCHMARKS.md, "Rendering: the forward-only
+path")."""
+
+
 @dataclasses.dataclass
 class GridScheduleConfig:
     """Coarse-to-fine resolution schedule (TensoRF's N_voxel list, HexPlane's time grid)."""
@@ -90,6 +97,13 @@ class RadianceModelConfig(ModelConfig):
     """Optical depth is sigma * delta * distance_scale (TensoRF / HexPlane: 25)."""
     weight_threshold: float = 1e-4
     """Colour is evaluated only at samples whose weight exceeds this."""
+    render_early_stop: bool = True
+    """Without gradients (evaluation, rendering, the viewer), evaluate the density in segments along each ray and
+    stop a ray once its transmittance is below ``weight_threshold``: no later sample could reach that weight, so its
+    colour would not be evaluated anyway. The colour is the full march's where there is no background (to float
+    rounding: the density is evaluated in other batches, and vectorised kernels round a value by its position) and
+    within ``weight_threshold`` of it where there is; the accumulation and depth lose at most that share.
+    Training is never affected. False: evaluate the density at every sample (the upstream codes' behaviour)."""
     occlusion_weight: float = 0.0
     """Weight of the occlusion loss (FreeNeRF, Yang et al. 2023, sec. 3.2): the density of the samples in the first
     ``occlusion_fraction`` of each ray's sampled interval, summed per ray and divided by the ray's sample count,
@@ -239,6 +253,10 @@ class RadianceModel(Model):
     def prepare_passes(self) -> tuple[Any, list[tuple[Tensor, Tensor]]] | None:
         return self.field.detach_state(self.field.prepare())
 
+    def render_state(self) -> Any:
+        # decoded once per render; the field keeps its stacked plane tables in it across the chunks
+        return self.field.prepare()
+
     def forward(self, batch: RayBatch, jitter: bool = True, state: Any = None) -> dict[str, Tensor]:
         if state is None:
             state = self.field.prepare()
@@ -254,19 +272,19 @@ class RadianceModel(Model):
         z, deltas, valid = z[:, :n_used], deltas[:, :n_used], valid[:, :n_used]
         pts = o[:, None, :] + z[..., None] * d[:, None, :]
         xn = self._normalize(pts)
+        early_stop = self.config.render_early_stop and not torch.is_grad_enabled()
         if self.occupancy.active:
             valid = valid & self.occupancy.query(xn)
         times = None
         if self.context.dynamic and batch.times is not None:
             times = (batch.times * 2 - 1)[:, None].expand(-1, n_used)
 
-        sigma = torch.zeros_like(z)
-        if bool(valid.any()):
-            tv = times[valid][:, None] if times is not None else None
-            # .to(): under autocast the field returns float16 / bfloat16; masked_scatter needs equal dtypes, and the
-            # weights and compositing stay in the rays' precision
-            sigma = sigma.masked_scatter(valid, self.field.density(state, xn[valid], tv).to(sigma.dtype))
-        weights, _ = render_weights(sigma, deltas * dnorm[:, None] * self.config.distance_scale)
+        tau_scale = deltas * dnorm[:, None] * self.config.distance_scale
+        if early_stop:
+            sigma, valid = self._density_early_stop(state, xn, valid, times, tau_scale)
+        else:
+            sigma = self._density_at(state, xn, valid, times, torch.zeros_like(z))
+        weights, _ = render_weights(sigma, tau_scale)
         app = weights > self.config.weight_threshold
         rgb = torch.zeros(*z.shape, 3, device=z.device, dtype=z.dtype)
         if bool(app.any()):
@@ -282,6 +300,60 @@ class RadianceModel(Model):
             # per ray: the front samples' density over the ray's sample count (FreeNeRF's (1/K) sum_k m_k sigma_k)
             out["_occlusion"] = (sigma * in_front).sum(-1) / max(n_samples, 1)
         return out
+
+    def _density_at(self, state: Any, xn: Tensor, mask: Tensor, times: Tensor | None, out: Tensor) -> Tensor:
+        """``out`` with the density written at the ``mask``ed samples."""
+        if not bool(mask.any()):
+            return out
+        tv = times[mask][:, None] if times is not None else None
+        # .to(): under autocast the field returns float16 / bfloat16; masked_scatter needs equal dtypes, and the
+        # weights and compositing stay in the rays' precision
+        return out.masked_scatter(mask, self.field.density(state, xn[mask], tv).to(out.dtype))
+
+    def _density_early_stop(self, state: Any, xn: Tensor, valid: Tensor, times: Tensor | None,
+                            tau_scale: Tensor) -> tuple[Tensor, Tensor]:
+        """The density march of :attr:`RadianceModelConfig.render_early_stop`. Each ray's valid samples (in the box
+        and in occupied voxels) are first packed to the left of an (R, K) array, in order; segment k then evaluates
+        columns [k G, (k + 1) G) (G = :data:`EARLY_STOP_SEGMENT`) for the rays whose optical depth so far leaves a
+        transmittance of at least ``weight_threshold``. Packing keeps every segment about G real evaluations per
+        ray, so the march costs little where there is little to save (object scenes, where most sample slots are
+        empty space). Returns the density (0 past each ray's stop) and the samples evaluated.
+
+        Every sample past the stop has T_i < threshold, so w_i = T_i alpha_i < threshold as well, and the colour
+        step (``weights > weight_threshold``) would skip it anyway. The stop is taken with a margin of 1e-3 in
+        optical depth, far above the float32 difference between this running sum and the renderer's cumsum, so
+        that no sample the full march would colour is dropped (tests/engine/test_render_early_stop.py)."""
+        counts = valid.sum(-1)
+        k = int(counts.max()) if counts.numel() else 0
+        if k == 0:
+            return torch.zeros_like(tau_scale), valid
+        packed = torch.arange(k, device=valid.device)[None, :] < counts[:, None]  # (R, K), ray-major like valid
+        slot = torch.zeros(packed.shape, dtype=torch.long, device=valid.device)
+        slot[packed] = valid.nonzero()[:, 1]  # the sample slot each packed entry comes from (0 for padding)
+        pts = xn.gather(1, slot[..., None].expand(-1, -1, xn.shape[-1]))
+        tau = tau_scale.gather(1, slot)
+        tp = times.gather(1, slot) if times is not None else None
+        sig = torch.zeros_like(tau)
+        done = torch.zeros_like(packed)
+        limit = -math.log(self.config.weight_threshold) + 1e-3
+        depth = tau.new_zeros(tau.shape[0])
+        for lo in range(0, k, EARLY_STOP_SEGMENT):
+            alive = depth < limit
+            if not bool(alive.any()):
+                break
+            seg = slice(lo, lo + EARLY_STOP_SEGMENT)
+            mask = packed[:, seg] & alive[:, None]
+            if not bool(mask.any()):
+                continue
+            tv = tp[:, seg][mask][:, None] if tp is not None else None
+            # .to(): under autocast the field returns float16 / bfloat16; the weights stay in the rays' precision
+            part = torch.zeros_like(sig[:, seg]).masked_scatter(
+                mask, self.field.density(state, pts[:, seg][mask], tv).to(sig.dtype))
+            sig[:, seg] = part
+            done[:, seg] = mask
+            depth = depth + (part * tau[:, seg]).sum(-1)
+        sigma = torch.zeros_like(tau_scale).masked_scatter(valid, sig[packed])
+        return sigma, valid.masked_scatter(valid, done[packed])
 
     def losses(self, outputs: dict[str, Tensor], batch: RayBatch, lr_scale: float) -> dict[str, Loss]:
         assert batch.rgb is not None
@@ -305,6 +377,9 @@ class RadianceModel(Model):
         if occ.update_steps:
             out.append(("occupancy grid", f"updates at {list(occ.update_steps)}",
                         "box shrink at the first" if occ.shrink_box and not self.context.ndc else "no box shrink"))
+        if self.config.render_early_stop:
+            out.append(("render early stop", f"rays stop at transmittance < {self.config.weight_threshold:g}",
+                        "evaluation and rendering only: no later sample could reach the colour threshold"))
         if self.config.occlusion_weight > 0:
             out.append(("occlusion loss", f"weight {self.config.occlusion_weight:g} on the first "
                                           f"{self.config.occlusion_fraction:.0%} of each ray",

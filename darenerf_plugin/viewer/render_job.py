@@ -134,7 +134,7 @@ class RenderJob:
 
     @torch.no_grad()
     def step(self, n_rays: int, state: Any = None) -> None:
-        """Render the next ``n_rays`` rays (``state``: from ``Model.prepare_passes``, shared across chunks)."""
+        """Render the next ``n_rays`` rays (``state``: from ``Model.render_state``, shared across chunks)."""
         part = self.batch.slice(self.done_rays, min(self.done_rays + max(1, n_rays), self.total_rays))
         was_training = self.model.training
         self.model.eval()

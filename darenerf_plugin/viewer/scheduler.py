@@ -10,6 +10,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import torch
 
 from darenerf_plugin.viewer.render_job import RenderJob, ViewRequest, image_size
 
@@ -206,8 +207,10 @@ class ViewRenderer:
                 break
             rendered = True
             if not self._state_valid:
-                shared = self.model.prepare_passes() if hasattr(self.model, "prepare_passes") else None
-                self._state = shared[0] if shared is not None else None
+                # decoded without gradients, once per parameter version: the chunks of every job share it (and the
+                # plane tables the field keeps in it)
+                with torch.no_grad():
+                    self._state = self.model.render_state() if hasattr(self.model, "render_state") else None
                 self._state_valid = True
                 left = budget - (time.perf_counter() - t0)
             n = int(min(max(left * self.speed.rays_per_sec, self.config.min_chunk), self.config.max_chunk))
@@ -215,8 +218,6 @@ class ViewRenderer:
             before = job.done_rays
             job.step(n, self._state)
             if job.batch.origins.device.type == "cuda":
-                import torch
-
                 torch.cuda.synchronize()
             dt = time.perf_counter() - t
             self.speed.update(job.done_rays - before, dt)  # the rays rendered (the job's last chunk may be short)

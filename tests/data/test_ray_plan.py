@@ -172,3 +172,21 @@ def test_resume_refuses_another_ray_space_and_accepts_older_configs(tmp_path):
     assert res.returncode != 0 and "Traceback" not in res.stderr
     assert "trained with NDC rays" in res.stderr and "--datamanager.ndc on" in res.stderr
     assert not (run / "checkpoints" / "step-000000003.pt").exists()
+
+
+@pytest.mark.parametrize("forward_facing", [True, False])
+def test_cameras_at_one_position_warn_of_no_parallax(forward_facing):
+    """A tripod capture (every camera at one centre) trains, but its depth is unconstrained: a warning line and a
+    component say so; a rig with two positions, or a single image, says nothing."""
+    import warnings
+
+    from darenerf_plugin.errors import RunWarning
+
+    with pytest.warns(RunWarning, match="all 4 training cameras of llff data sit at one position: no parallax"):
+        plan = plan_rays(DataManagerConfig(), outputs(rig(np.zeros((4, 3))), forward_facing=forward_facing))
+    assert ("parallax", "none", "all 4 training cameras at one position") in plan.notes
+    for c2w in (rig(grid_positions(2), frames=3), rig(np.zeros((1, 3)))):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RunWarning)
+            plan = plan_rays(DataManagerConfig(), outputs(c2w, forward_facing=forward_facing))
+        assert not any(n[0] == "parallax" for n in plan.notes)

@@ -106,3 +106,42 @@ def test_nan_coordinates_give_nan_features_equal_to_the_reference_twin(pairs):
     for x, y in zip(grads["native"], grads["embedding_bag"]):
         torch.testing.assert_close(x, y, atol=1e-12, rtol=0, equal_nan=True)
     assert any(bool(torch.isnan(x).any()) for x in grads["native"])  # the NaN reached the texels it read
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_forward_only_pairs_are_bit_identical_to_the_autograd_forward(dtype):
+    """Without gradients the native backend runs its forward-only kernel (nothing kept for a backward); its
+    products equal the autograd path's bit for bit, NaN coordinates included, with or without a prebuilt table."""
+    from darenerf_plugin.kernels.plane_sampling import pair_table, sample_plane_pairs
+
+    if not native.available():
+        pytest.skip("native kernel not buildable here")
+    g = torch.Generator().manual_seed(4)
+    a = [torch.randn(1, 24, h, w, generator=g, dtype=dtype) for h, w in ((33, 17), (9, 40), (16, 16))]
+    b = [torch.randn(1, 24, h, w, generator=g, dtype=dtype) for h, w in ((33, 7), (9, 1), (16, 3))]
+    pts = torch.rand(5000, 4, generator=g, dtype=dtype) * 2.2 - 1.1
+    pts[7, 2] = pts[99, :] = float("nan")
+    axes_a, axes_b = [(0, 1), (0, 2), (1, 2)], [(3, 2), (3, 1), (3, 0)]
+    with_grad = sample_plane_pairs([p.requires_grad_() for p in a], [q.requires_grad_() for q in b], pts, axes_a,
+                                   axes_b, backend="native")
+    assert with_grad.grad_fn is not None
+    with torch.no_grad():
+        table = pair_table(a, b)
+        plain = sample_plane_pairs(a, b, pts, axes_a, axes_b, backend="native")
+        cached = sample_plane_pairs(a, b, pts, axes_a, axes_b, backend="native", table=table)
+        cached_eb = sample_plane_pairs(a, b, pts, axes_a, axes_b, backend="embedding_bag", table=table)
+    assert plain.grad_fn is None
+    for out in (plain, cached):
+        assert torch.equal(out.isnan(), with_grad.isnan())
+        assert torch.equal(out.nan_to_num(), with_grad.detach().nan_to_num())
+    torch.testing.assert_close(cached_eb, plain, equal_nan=True)
+
+
+def test_a_pair_table_for_other_planes_is_refused():
+    from darenerf_plugin.kernels.plane_sampling import pair_table, sample_plane_pairs
+
+    a = [torch.randn(1, 4, 5, 5) for _ in range(2)]
+    b = [torch.randn(1, 4, 5, 3) for _ in range(2)]
+    with pytest.raises(ValueError, match="the pair table holds 2 pairs, got 3 and 3 planes"):
+        sample_plane_pairs(a + a[:1], b + b[:1], torch.zeros(3, 4), [(0, 1)] * 3, [(3, 2)] * 3,
+                           table=pair_table(a, b))

@@ -44,9 +44,10 @@ class _Model(Model):
         self.chunks: list[int] = []
         self.prepared = 0
 
-    def prepare_passes(self):
+    def render_state(self):
+        assert not torch.is_grad_enabled()  # the viewer decodes without gradients
         self.prepared += 1
-        return ("state", []), []
+        return ("state", [])
 
     def forward(self, batch, jitter=True, state=None):
         assert not jitter and state == ("state", [])
