@@ -14,9 +14,6 @@ precision's effect on the fit).
 from __future__ import annotations
 
 import argparse
-import shutil
-import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -39,63 +36,32 @@ def cpu_bf16_flags() -> list[str]:
     return sorted(flags)
 
 
-def trainer_for(method: str, precision: str, args: argparse.Namespace, out: Path):
-    from darenerf_plugin.cli.train import build_config
-    from darenerf_plugin.engine.trainer import Trainer
-
-    cfg = build_config(method, ["--data", str(args.data), "--output-dir", str(out), "--preset", "quick",
-                                "--max-steps", str(args.steps), "--threads", str(args.threads), "--device",
-                                args.device, "--seed", str(args.seed), "--mixed-precision", precision,
-                                "--checkpoint-every", str(10**9), "--eval-images", "1"])
-    return Trainer(cfg, quiet=True)
-
-
 def run_method(method: str, args: argparse.Namespace, tmp: Path) -> dict:
-    trainers = {p: trainer_for(method, p, args, tmp / f"{method}-{p}") for p in ("off", "bf16")}
-    seconds: dict[str, list[float]] = {p: [] for p in trainers}
-    psnr: dict[str, list[float]] = {p: [] for p in trainers}
-    device = trainers["off"].device
-    for start in range(0, args.steps, args.block):
-        for p, tr in trainers.items():
-            for _ in range(min(args.block, args.steps - start)):
-                t0 = time.perf_counter()
-                scalars = tr.train_step()
-                benchlib.sync(device)
-                seconds[p].append(time.perf_counter() - t0)
-                tr.step += 1
-                if scalars is not None:
-                    psnr[p].append(float(scalars["train_psnr"]))
+    trainers = {p: benchlib.quick_trainer(method, args, tmp / f"{method}-{p}", ["--mixed-precision", p])
+                for p in ("off", "bf16")}
+    seconds, scalars = benchlib.step_in_blocks(trainers, args.steps, args.block, trainers["off"].device)
     skip = args.skip
     res = {"method": method}
     for p in trainers:
         res[f"ms_{p}"] = 1000 * float(np.mean(seconds[p][skip:]))
-        tail = psnr[p][-max(1, len(psnr[p]) // 4):]
+        psnr = [float(s["train_psnr"]) for s in scalars[p]]
+        tail = psnr[-max(1, len(psnr) // 4):]
         res[f"train_psnr_{p}"] = float(np.mean(tail))
     res["ratio_bf16_over_fp32"] = res["ms_bf16"] / res["ms_off"]
-    for tr in trainers.values():  # the run folders' locks (train() would release them when it returns)
-        if tr.lock is not None:
-            tr.lock.release()
+    benchlib.release(trainers)
     return res
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, default=REPO / "scenes" / "twister", help="dataset folder")
-    ap.add_argument("--methods", nargs="+", default=["darenerf", "hexplane"], help="registered methods")
-    ap.add_argument("--steps", type=int, default=200, help="training steps per trainer")
-    ap.add_argument("--block", type=int, default=10, help="steps of one trainer before switching to the other")
+    benchlib.add_paired_training_args(ap, REPO / "scenes" / "twister")
     ap.add_argument("--skip", type=int, default=10, help="first steps left out of the mean step time (warm-up)")
-    ap.add_argument("--seed", type=int, default=0)
     benchlib.add_common_args(ap, repeats=1)
     args = ap.parse_args()
     device = benchlib.setup(args)
     info = benchlib.machine_info(device, args.threads)
     info["cpu_bf16_instructions"] = cpu_bf16_flags()
-    tmp = Path(tempfile.mkdtemp(prefix="bench_mixed_precision_"))
-    try:
-        rows = [run_method(m, args, tmp) for m in args.methods]
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    rows = benchlib.per_method(args, run_method, "bench_mixed_precision_")
     print(f"\n{args.steps} steps per trainer, blocks of {args.block}, {args.threads} threads, {device} "
           f"({info['cpu']}; bf16 instructions: {', '.join(info['cpu_bf16_instructions']) or 'none'}); "
           f"load average at start {info.get('load_average_at_start')}")

@@ -17,7 +17,7 @@ import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 import torch
 
@@ -172,6 +172,73 @@ def load_test_batches(run: Path, device: str, images: int) -> tuple[Any, Any, li
     model, dm = loaded.pipeline.model, loaded.pipeline.datamanager
     model.eval()
     return loaded, model, [dm.eval_image(i)[0] for i in evenly_spaced(dm.num_eval_images(), images)]
+
+
+def add_paired_training_args(ap: argparse.ArgumentParser, default_data: Path) -> None:
+    """The flags of the benchmarks that step two trainers of one method in alternate blocks."""
+    ap.add_argument("--data", type=Path, default=default_data, help="dataset folder")
+    ap.add_argument("--methods", nargs="+", default=["darenerf", "hexplane"], help="registered methods")
+    ap.add_argument("--steps", type=int, default=200, help="training steps per trainer")
+    ap.add_argument("--block", type=int, default=10, help="steps of one trainer before switching to the other")
+    ap.add_argument("--seed", type=int, default=0)
+
+
+def quick_trainer(method: str, args: argparse.Namespace, out: Path, extra: Sequence[str] = (),
+                  edit: Callable[[Any], None] | None = None) -> Any:
+    """A quiet Trainer of ``method`` with the quick preset on ``args.data`` (``args``: steps, threads, device, seed),
+    no checkpoints, one evaluation image; ``extra`` CLI flags, and ``edit`` applied to the config before it is
+    built."""
+    from darenerf_plugin.cli.train import build_config
+    from darenerf_plugin.engine.trainer import Trainer
+
+    cfg = build_config(method, ["--data", str(args.data), "--output-dir", str(out), "--preset", "quick",
+                                "--max-steps", str(args.steps), "--threads", str(args.threads), "--device",
+                                args.device, "--seed", str(args.seed), "--checkpoint-every", str(10**9),
+                                "--eval-images", "1", *extra])
+    if edit is not None:
+        edit(cfg)
+    return Trainer(cfg, quiet=True)
+
+
+def step_in_blocks(trainers: dict[str, Any], steps: int, block: int, device: torch.device,
+                   timed_after: int = -1) -> tuple[dict[str, list[float]], dict[str, list[dict[str, float]]]]:
+    """Step the trainers in alternate blocks of ``block`` steps (A, B, A, B ...) so that load from other processes
+    hits them alike. Returns each one's step seconds (of the steps after ``timed_after``) and logged scalars."""
+    seconds: dict[str, list[float]] = {n: [] for n in trainers}
+    scalars: dict[str, list[dict[str, float]]] = {n: [] for n in trainers}
+    for start in range(0, steps, block):
+        for name, tr in trainers.items():
+            for _ in range(min(block, steps - start)):
+                t0 = time.perf_counter()
+                out = tr.train_step()
+                sync(device)
+                if tr.step > timed_after:
+                    seconds[name].append(time.perf_counter() - t0)
+                tr.step += 1
+                if out is not None:
+                    scalars[name].append(out)
+    return seconds, scalars
+
+
+def per_method(args: argparse.Namespace, run_method: Callable[[str, argparse.Namespace, Path], dict],
+               prefix: str) -> list[dict]:
+    """``run_method(method, args, tmp)`` for each of ``args.methods``, their run folders in a temporary folder
+    removed afterwards."""
+    import shutil
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix=prefix))
+    try:
+        return [run_method(m, args, tmp) for m in args.methods]
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def release(trainers: dict[str, Any]) -> None:
+    """Release the run folders' locks (``Trainer.train`` would when it returns)."""
+    for tr in trainers.values():
+        if tr.lock is not None:
+            tr.lock.release()
 
 
 def write_json(path: Path | None, obj: Any) -> None:

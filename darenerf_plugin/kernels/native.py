@@ -1,5 +1,6 @@
 """The optional compiled CPU kernels: bilinear plane sampling (bilinear_cpu.cpp), the level-1 DTCWT
-(dtcwt_cpu.cpp) and the video importance weights (importance_cpu.cpp); each file says why it exists.
+(dtcwt_cpu.cpp), the video importance weights (importance_cpu.cpp) and the occupancy-grid lookup
+(occupancy_cpu.cpp); each file says why it exists.
 
 It is compiled on first use with ``torch.utils.cpp_extension.load_inline`` (needs a C++ compiler and ninja;
 about 30 s on 2 cores, then cached under ``$TORCH_EXTENSIONS_DIR``). If compilation is impossible the caller
@@ -30,7 +31,8 @@ from torch import Tensor
 
 from darenerf_plugin.utils.locks import FileLock, LockHeld
 
-_SOURCES = [Path(__file__).with_name(n) for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp")]
+_SOURCES = [Path(__file__).with_name(n)
+            for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp", "occupancy_cpu.cpp")]
 
 
 def _ninja_on_path() -> None:
@@ -134,7 +136,7 @@ def load() -> Any | None:
             functions=["plane_sample", "plane_sample_backward", "plane_pair_sample", "plane_pair_sample_backward",
                        "plane_pair_sample_forward",
                        "dtcwt_l1_analysis", "dtcwt_l1_synthesis", "temporal_median_u8", "isg_weights",
-                       "ist_weights"],
+                       "ist_weights", "occupancy_query"],
             extra_cflags=CFLAGS,
             extra_ldflags=["-fopenmp"],
             verbose=False,

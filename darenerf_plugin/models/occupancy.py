@@ -13,6 +13,8 @@ import torch.nn.functional as F
 from jaxtyping import Bool, Float
 from torch import Tensor, nn
 
+from darenerf_plugin.kernels import native
+
 
 class OccupancyGrid(nn.Module):
     """Boolean (X, Y, Z) grid over the normalised box [-1, 1]^3; all-occupied until the first update."""
@@ -26,11 +28,25 @@ class OccupancyGrid(nn.Module):
     def active(self) -> bool:
         return int(self.updates) > 0
 
-    def query(self, x: Float[Tensor, "... 3"]) -> Bool[Tensor, "..."]:
+    def query(self, x: Float[Tensor, "... 3"], valid: Bool[Tensor, "..."] | None = None) -> Bool[Tensor, "..."]:
         """Occupancy of normalised points: the nearest grid node (nodes sit at linspace(-1, 1, n) per axis, as
-        TensoRF's align_corners alpha volume); points outside the box are unoccupied."""
+        TensoRF's align_corners alpha volume); points outside the box are unoccupied. ``valid``: also require it
+        (``valid & query(x)``, in the same pass).
+
+        On CPU the compiled kernel (kernels/occupancy_cpu.cpp) answers in one pass over the points; elsewhere, or
+        without a compiler, :meth:`query_reference`, its bit-identical twin."""
         if not self.active:
-            return torch.ones(x.shape[:-1], dtype=torch.bool, device=x.device)
+            ones = torch.ones(x.shape[:-1], dtype=torch.bool, device=x.device)
+            return ones if valid is None else valid & ones
+        if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and native.available():
+            pts = x.reshape(-1, 3).contiguous()
+            v = valid.reshape(-1).contiguous() if valid is not None else torch.empty(0, dtype=torch.bool)
+            return native.load().occupancy_query(self.grid.contiguous(), pts, v).view(x.shape[:-1])
+        occupied = self.query_reference(x)
+        return occupied if valid is None else valid & occupied
+
+    def query_reference(self, x: Float[Tensor, "... 3"]) -> Bool[Tensor, "..."]:
+        """The pure-PyTorch lookup of an updated grid (the reference twin of the compiled kernel)."""
         res = torch.tensor(self.grid.shape, device=x.device)
         inside = (x >= -1).all(-1) & (x <= 1).all(-1)
         idx = ((x + 1) * 0.5 * (res - 1)).round().long()

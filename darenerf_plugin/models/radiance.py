@@ -274,7 +274,7 @@ class RadianceModel(Model):
         xn = self._normalize(pts)
         early_stop = self.config.render_early_stop and not torch.is_grad_enabled()
         if self.occupancy.active:
-            valid = valid & self.occupancy.query(xn)
+            valid = self.occupancy.query(xn, valid)
         times = None
         if self.context.dynamic and batch.times is not None:
             times = (batch.times * 2 - 1)[:, None].expand(-1, n_used)
