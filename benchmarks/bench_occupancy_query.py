@@ -28,8 +28,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def use_reference(model: Any) -> None:
+    """Make the model's occupancy grid look up with the PyTorch twin (:func:`use_kernel` undoes it)."""
     occ = model.occupancy
     occ.query = lambda x, valid=None: occ.query_reference(x) if valid is None else valid & occ.query_reference(x)
+
+
+def use_kernel(model: Any) -> None:
+    model.occupancy.__dict__.pop("query", None)  # the class's own lookup again
 
 
 def trainer_for(method: str, args: argparse.Namespace, out: Path, reference: bool):
@@ -59,7 +64,6 @@ def run_method(method: str, args: argparse.Namespace, tmp: Path) -> dict:
         model, dm = trainers["kernel"].model, trainers["kernel"].pipeline.datamanager
         batches = [dm.eval_image(i)[0] for i in range(min(args.render_images, dm.num_eval_images()))]
         rays = sum(len(b) for b in batches)
-        lookup = model.occupancy.query
         times: dict[str, list[float]] = {"kernel": [], "reference": []}
         with torch.no_grad():
             for rep in range(args.warmup + args.repeats):
@@ -72,7 +76,7 @@ def run_method(method: str, args: argparse.Namespace, tmp: Path) -> dict:
                     benchlib.sync(device)
                     if rep >= args.warmup:
                         times[name].append(time.perf_counter() - t0)
-                    model.occupancy.query = lookup
+                    use_kernel(model)
         for name, s in times.items():
             res[f"render_rays_per_sec_{name}"] = rays / statistics.median(s)
     benchlib.release(trainers)

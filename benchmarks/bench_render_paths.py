@@ -3,13 +3,18 @@ three ways, timed round robin (A, B, C, A, B, C ...) in one process so that load
 
 * ``before``: what rendering did before the forward-only path: the plane-pair products through the autograd
   kernel (which also writes both factors and the corner indices and weights for a backward, then multiplies in a
-  second pass), the planes' row tables stacked again in every call, and the density evaluated at every sample.
-  Emulated here by routing the forward-only kernel to the autograd kernel's forward and by giving each chunk its
-  own state (``Model.render_state`` -> None), with ``render_early_stop`` off.
+  second pass), the planes' row tables stacked again in every call, the density evaluated at every sample, and
+  the occupancy grid looked up in PyTorch. Emulated here by routing the forward-only kernel to the autograd
+  kernel's forward, by giving each chunk its own state (``Model.render_state`` -> None) and by the PyTorch
+  occupancy twin, with ``render_early_stop off``.
 * ``forward-only``: the forward-only kernel and one state (with its tables) shared by all chunks; every sample.
-* ``+ early stop``: the default: also ``render_early_stop`` (rays stop once their transmittance is below the
-  colour threshold), with ``--segments`` valid samples per ray per density segment (the first is the one the
-  table's speed-up and ratio columns use; the shipped ``EARLY_STOP_SEGMENT`` by default).
+* ``+ early stop``: also ``render_early_stop on`` (rays stop once their transmittance is below the colour
+  threshold), with ``--segments`` valid samples per ray per density segment (the shipped ``EARLY_STOP_SEGMENT``
+  by default).
+
+The ``shipped`` column is the path the default ``render_early_stop auto`` takes for the run's rays: forward-only
+where they have a background to composite, the early stop (with the first ``--segments`` value) where they have
+none; the speed-up, density and ratio columns are those of that path.
 
 It also prints the largest colour difference of each path from ``before`` (0 where there is no background) and
 the share of density evaluations the early stop saves, and for scale the run's training rays/s (the median of its
@@ -28,6 +33,7 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import benchlib
+from bench_occupancy_query import use_kernel, use_reference
 from bench_render_chunk import logged_train_rays_per_sec
 
 BASE_PATHS = ("before", "forward-only")
@@ -67,7 +73,8 @@ def render_path(model: Any, path: str) -> Iterator[None]:
 
         plane_sampling.native = _Native  # type: ignore[assignment]
         model.render_state = lambda: None
-    model.config.render_early_stop = path.startswith("+ early stop")
+        use_reference(model)
+    model.config.render_early_stop = "on" if path.startswith("+ early stop") else "off"
     if path.startswith("+ early stop"):
         radiance.EARLY_STOP_SEGMENT = int(path.rsplit(" ", 1)[1])
     try:
@@ -77,6 +84,7 @@ def render_path(model: Any, path: str) -> Iterator[None]:
         radiance.EARLY_STOP_SEGMENT = segment
         model.config.render_early_stop = early
         model.__dict__.pop("render_state", None)
+        use_kernel(model)
 
 
 def count_density(model: Any) -> dict[str, int]:
@@ -139,17 +147,18 @@ def main() -> None:
     info = benchlib.machine_info(device, args.threads)
     rows = [bench_run(r, args, paths) for r in args.run]
     print(f"\n{args.threads} threads, {device}; load average at start {info.get('load_average_at_start')}")
-    head = ["run", "method", *[f"rays/s, {p}" for p in paths], "speed-up", "density points saved",
+    head = ["run", "method", *[f"rays/s, {p}" for p in paths], "shipped", "speed-up", "density points saved",
             "max |rgb - before|", "training rays/s (logged)", "render / train"]
     table = []
     for r in rows:
         rate, pts = r["render_rays_per_sec"], r["density_points"]
         train = r["train_rays_per_sec_logged"]
-        table.append([Path(r["run"]).name, r["method"], *[round(rate[p]) for p in paths],
-                      f"{rate[main_path] / rate['before']:.2f}x", f"{1 - pts[main_path] / pts['before']:.0%}",
+        shipped = "forward-only" if r["background"] else main_path
+        table.append([Path(r["run"]).name, r["method"], *[round(rate[p]) for p in paths], shipped,
+                      f"{rate[shipped] / rate['before']:.2f}x", f"{1 - pts[shipped] / pts['before']:.0%}",
                       " / ".join(f"{r['max_abs_rgb_diff_from_before'][p]:.1e}" for p in paths[1:]),
                       round(train) if train else None,
-                      f"{rate[main_path] / train:.2f}x" if train else None])
+                      f"{rate[shipped] / train:.2f}x" if train else None])
     print(benchlib.markdown_table(head, table))
     benchlib.write_json(args.json, {"machine": info, "args": {k: str(v) for k, v in vars(args).items()},
                                     "results": rows})

@@ -124,7 +124,8 @@ def plan_rays(config: DataManagerConfig, train: DataparserOutputs) -> RayPlan:
     """Decide NDC and background compositing from the scene's properties (the data decides; flags can force)."""
     notes = []
     n_train = len(train.cameras.c2w)
-    if n_train > 1 and distinct_camera_positions(train.cameras.c2w) == 1:
+    views = distinct_camera_positions(train.cameras.c2w)
+    if n_train > 1 and views == 1:
         # a panorama or a tripod video: every ray of a scene point starts at the same centre, so nothing fixes its
         # depth and the planes can fit the images at any depth; the run trains, but novel views will not hold
         warnings.warn(f"all {n_train} training cameras of {train.family} data sit at one position: no parallax, "
@@ -138,7 +139,6 @@ def plan_rays(config: DataManagerConfig, train: DataparserOutputs) -> RayPlan:
             ndc = False
             notes.append(("rays", "world space", "not a forward-facing capture"))
         else:
-            views = distinct_camera_positions(train.cameras.c2w)
             ndc = views >= config.ndc_min_cameras
             notes.append(("rays", "NDC", f"forward-facing capture, {views} camera positions") if ndc else
                          ("rays", "world space", f"forward-facing but only {views} distinct camera position(s) "

@@ -36,8 +36,7 @@ class OccupancyGrid(nn.Module):
         On CPU the compiled kernel (kernels/occupancy_cpu.cpp) answers in one pass over the points; elsewhere, or
         without a compiler, :meth:`query_reference`, its bit-identical twin."""
         if not self.active:
-            ones = torch.ones(x.shape[:-1], dtype=torch.bool, device=x.device)
-            return ones if valid is None else valid & ones
+            return torch.ones(x.shape[:-1], dtype=torch.bool, device=x.device) if valid is None else valid
         if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and native.available():
             pts = x.reshape(-1, 3).contiguous()
             v = valid.reshape(-1).contiguous() if valid is not None else torch.empty(0, dtype=torch.bool)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -97,13 +97,17 @@ class RadianceModelConfig(ModelConfig):
     """Optical depth is sigma * delta * distance_scale (TensoRF / HexPlane: 25)."""
     weight_threshold: float = 1e-4
     """Colour is evaluated only at samples whose weight exceeds this."""
-    render_early_stop: bool = True
+    render_early_stop: Literal["auto", "on", "off"] = "auto"
     """Without gradients (evaluation, rendering, the viewer), evaluate the density in segments along each ray and
     stop a ray once its transmittance is below ``weight_threshold``: no later sample could reach that weight, so its
     colour would not be evaluated anyway. The colour is the full march's where there is no background (to float
     rounding: the density is evaluated in other batches, and vectorised kernels round a value by its position) and
-    within ``weight_threshold`` of it where there is; the accumulation and depth lose at most that share.
-    Training is never affected. False: evaluate the density at every sample (the upstream codes' behaviour)."""
+    within ``weight_threshold`` of it where there is; the accumulation and depth lose at most that share. Training
+    is never affected. ``auto``: on for rays without a background to composite (captures without alpha, where
+    every ray ends on a surface: 53-62 % fewer density evaluations and faster renders on the kitchen video), off
+    for rays with one (object captures with alpha, where most rays cross empty space and the segmented march cost
+    more than it saved on toys and twister; BENCHMARKS.md, "Rendering: the forward-only path"). ``off``: evaluate
+    the density at every sample (the upstream codes' behaviour)."""
     occlusion_weight: float = 0.0
     """Weight of the occlusion loss (FreeNeRF, Yang et al. 2023, sec. 3.2): the density of the samples in the first
     ``occlusion_fraction`` of each ray's sampled interval, summed per ray and divided by the ray's sample count,
@@ -272,7 +276,7 @@ class RadianceModel(Model):
         z, deltas, valid = z[:, :n_used], deltas[:, :n_used], valid[:, :n_used]
         pts = o[:, None, :] + z[..., None] * d[:, None, :]
         xn = self._normalize(pts)
-        early_stop = self.config.render_early_stop and not torch.is_grad_enabled()
+        early_stop = self.early_stop(batch) and not torch.is_grad_enabled()
         if self.occupancy.active:
             valid = self.occupancy.query(xn, valid)
         times = None
@@ -300,6 +304,11 @@ class RadianceModel(Model):
             # per ray: the front samples' density over the ray's sample count (FreeNeRF's (1/K) sum_k m_k sigma_k)
             out["_occlusion"] = (sigma * in_front).sum(-1) / max(n_samples, 1)
         return out
+
+    def early_stop(self, batch: RayBatch) -> bool:
+        """Whether a render of ``batch`` stops its rays early (:attr:`RadianceModelConfig.render_early_stop`)."""
+        mode = self.config.render_early_stop
+        return mode == "on" or (mode == "auto" and batch.background is None)
 
     def _density_at(self, state: Any, xn: Tensor, mask: Tensor, times: Tensor | None, out: Tensor) -> Tensor:
         """``out`` with the density written at the ``mask``ed samples."""
@@ -377,8 +386,10 @@ class RadianceModel(Model):
         if occ.update_steps:
             out.append(("occupancy grid", f"updates at {list(occ.update_steps)}",
                         "box shrink at the first" if occ.shrink_box and not self.context.ndc else "no box shrink"))
-        if self.config.render_early_stop:
-            out.append(("render early stop", f"rays stop at transmittance < {self.config.weight_threshold:g}",
+        mode = self.config.render_early_stop
+        if mode != "off":
+            when = "for rays without a background (auto)" if mode == "auto" else "for every ray (on)"
+            out.append(("render early stop", f"rays stop at transmittance < {self.config.weight_threshold:g} {when}",
                         "evaluation and rendering only: no later sample could reach the colour threshold"))
         if self.config.occlusion_weight > 0:
             out.append(("occlusion loss", f"weight {self.config.occlusion_weight:g} on the first "

@@ -1,6 +1,7 @@
-"""Early ray termination when rendering without gradients (``--model.render-early-stop`` / ``--model.no-render-early-stop``): the same colour as the
-full march (to float rounding without a background, within ``weight_threshold`` with one), fewer density
-evaluations behind opaque surfaces, and training untouched."""
+"""Early ray termination when rendering without gradients (``--model.render-early-stop auto|on|off``): the same
+colour as the full march (to float rounding without a background, within ``weight_threshold`` with one), fewer
+density evaluations behind opaque surfaces, ``auto`` on only for rays without a background, and training
+untouched."""
 
 import pytest
 import torch
@@ -49,7 +50,7 @@ def _rays(model, n=300, seed=0, background=None, times=True):
 
 
 def _render(model, rays, early_stop):
-    model.config.render_early_stop = early_stop
+    model.config.render_early_stop = {True: "on", False: "off"}.get(early_stop, early_stop)
     model.field.points_asked = 0
     out = model.render(rays, chunk=97)
     return out, model.field.points_asked
@@ -132,7 +133,7 @@ def test_training_forward_marches_every_sample(dynamic_scene, tmp_path):
     rays = _rays(model)
     counts = []
     for early_stop in (False, True):
-        model.config.render_early_stop = early_stop
+        model.config.render_early_stop = "on" if early_stop else "off"
         field.points_asked = 0
         out = model.forward(rays, jitter=False)
         assert out["rgb"].requires_grad
@@ -149,3 +150,19 @@ def test_a_chunk_whose_rays_all_miss_the_box(dynamic_scene, tmp_path):
     for k in ("rgb", "accumulation", "depth"):
         assert torch.equal(outs[0][k], outs[1][k])
     assert torch.equal(outs[1]["rgb"], torch.ones(50, 3)) and float(outs[1]["accumulation"].abs().max()) == 0
+
+
+def test_auto_stops_rays_without_a_background_only(dynamic_scene, tmp_path):
+    """The default ``auto``: rays with nothing to composite behind them (captures without alpha) stop early; rays
+    with a background (object captures) are marched in full, as with ``off``."""
+    model = _model(dynamic_scene, tmp_path)
+    assert model.config.render_early_stop == "auto"
+    _with_wall(model)
+    for background, stops in ((None, True), (1.0, False)):
+        rays = _rays(model, background=background)
+        full, asked_full = _render(model, rays, early_stop=False)
+        auto, asked_auto = _render(model, rays, early_stop="auto")
+        assert (asked_auto < 0.75 * asked_full) if stops else (asked_auto == asked_full)
+        if not stops:
+            for k in ("rgb", "accumulation", "depth"):
+                assert torch.equal(auto[k], full[k])

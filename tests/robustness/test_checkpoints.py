@@ -160,5 +160,5 @@ def test_checkpoint_from_before_a_config_field_was_added_still_loads(run_a, cli)
     # a field that only evaluation and rendering read may change on resume: nothing the checkpoints hold depends on it
     code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", scene, "--output-dir", run, *MICRO,
                                                  "--checkpoint-every", "1", "--max-steps", "4", "--resume",
-                                                 "--model.no-render-early-stop"])
+                                                 "--model.render-early-stop", "off"])
     assert code == 0, err
