@@ -40,6 +40,9 @@ class _Common:
     """CPU threads of COLMAP (-1: all)."""
     gpu: bool = False
     """Run SIFT and matching on the GPU (needs a CUDA build of pycolmap)."""
+    seed: int = 0
+    """Seed of COLMAP's random sampling (RANSAC, view selection) so that a run can be repeated; -1 draws one from
+    the clock (COLMAP's own default). Multi-threaded bundle adjustment can still differ in the last digits."""
 
 
 @dataclasses.dataclass
@@ -111,11 +114,13 @@ def _process(args: Images | Video, out: Path) -> Path:
         for f in sorted(p for p in args.data.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
             shutil.copyfile(f, raw / f.name)
     options = SfmOptions(camera_model=args.camera_model, matching=args.matching, min_registered=args.min_registered,
-                         max_image_size=args.max_image_size, threads=args.threads, gpu=args.gpu)
+                         max_image_size=args.max_image_size, threads=args.threads, gpu=args.gpu,
+                         seed=args.seed)
     result = reconstruct(raw, work / "sfm", options)
     summary = write_dataset(result.model_dir, result.image_dir, out, args.num_downscales)
     summary.update(registered=result.registered, input_images=result.total, seconds=result.seconds,
-                   total_seconds=time.perf_counter() - t0, camera_model=args.camera_model, matching=args.matching)
+                   total_seconds=time.perf_counter() - t0, camera_model=args.camera_model, matching=args.matching,
+                   seed=args.seed)
     (out / "process.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"{result.registered} of {result.total} images registered, {summary['points']} points "
           f"({summary['total_seconds']:.0f} s) -> {out}")

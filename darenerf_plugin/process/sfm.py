@@ -33,6 +33,7 @@ class SfmOptions:
     max_image_size: int = 3200
     threads: int = -1
     gpu: bool = False
+    seed: int = 0
 
 
 @dataclasses.dataclass
@@ -101,6 +102,9 @@ def reconstruct(images: Path, work: Path, options: SfmOptions) -> SfmResult:
     status("[3/4] incremental mapping")
     mapper = pycolmap.IncrementalPipelineOptions()
     mapper.num_threads = options.threads
+    # COLMAP's default (-1) seeds its RANSAC and view selection from the clock: two runs on one capture could give
+    # two reconstructions. A fixed seed makes a run repeatable on one machine.
+    mapper.random_seed = options.seed
     registered = [0]
 
     def on_image() -> None:
