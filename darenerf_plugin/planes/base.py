@@ -109,6 +109,11 @@ class PlaneParam(nn.Module, abc.ABC):
         group, see ``--optim.highpass-lr-scale``); none for parameterisations without them."""
         return []
 
+    def tv_maps(self, index: int, decoded: Tensor) -> list[Tensor]:
+        """The maps the field's total-variation loss acts on for plane ``index``, whose decoded form is
+        ``decoded`` (default: the decoded plane itself, HexPlane's TV)."""
+        return [decoded]
+
     def losses(self) -> dict[str, Tensor]:
         """Weighted losses of the parameterisation itself (e.g. the mask loss), summed into the total."""
         return {}

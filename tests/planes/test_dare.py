@@ -32,6 +32,18 @@ def test_initial_decode_equals_the_initial_plane(levels, biort):
         torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
 
 
+@pytest.mark.parametrize("levels", [1, 2, 3])
+def test_the_coefficients_hold_four_values_per_texel_at_every_level(levels):
+    """The 2-D DTCWT is 4:1 redundant at any depth: level 1 keeps a full-size lowpass and 6 complex subbands at
+    half size (1 + 6 * 2 / 4 = 4 values per texel); each further level splits its lowpass into a half-size lowpass
+    and subbands of the same 4:1 count. Deeper levels cost decode time, not parameters."""
+    init = planes(shapes=((3, 32, 24), (2, 16, 40)))
+    dp = DarePlanes(DarePlaneConfig(levels=levels), init)
+    texels = sum(p.numel() for p in init)
+    assert sum(p.numel() for p in dp.parameters()) == 4 * texels
+    assert len(dp.highpass[0]) == levels
+
+
 def test_zero_highpass_decodes_to_the_lowpass_smoothed_by_g0o():
     """J = 1: with every highpass coefficient zero, the inverse DTCWT is the separable 7-tap near_sym_a synthesis
     lowpass g0o applied to the lowpass map with symmetric (half-sample) extension."""
