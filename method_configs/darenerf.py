@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from darenerf_plugin.data.scene import SceneInfo
 from darenerf_plugin.engine.train_config import TrainConfig
-from darenerf_plugin.method_configs.baselines import hexplane_config, tensorf_config
+from darenerf_plugin.method_configs.baselines import dynamic_family, hexplane_config, tensorf_config
 from darenerf_plugin.planes.dare import DarePlaneConfig
 from darenerf_plugin.registry import MethodSpecification
 
@@ -47,6 +47,18 @@ def quick_mask_weight(lr_grid: float) -> float:
 # DaReNeRF's fitting deficit comes from"). The paper presets keep the paper's one rate for all coefficients.
 QUICK_HIGHPASS_LR_SCALE = 0.25
 
+# The quick video preset's TV: on the stored coefficient maps (--model.field.planes.tv-on coefficients) at ten times
+# the paper's weights (1e-4 spatial / 2e-4 spatio-temporal). On the decoded planes TV's high-frequency gradient
+# reaches the level-1 lowpass only through the synthesis lowpass filter, and raising it left DaReNeRF where it was
+# (kitchen seed 1: 27.88 / 27.64 / 28.12 dB at 1x / 10x / 100x); on the coefficient maps ten times the weight
+# raised DaReNeRF in all six video runs (kitchen +0.18 / +2.92 / +0.09, studio +0.25 / +0.19 / +0.33 dB at seeds
+# 42 / 1 / 2; at 1x the domain made no difference). HexPlane was given the same two weights: ten times raised it on
+# kitchen (-0.19 / +2.35 / +0.35) and lowered it on studio on average (-0.04 / -0.32 / +0.03), so its preset keeps
+# the paper's (BENCHMARKS.md, "Video rigs: TV on the coefficient maps"). D-NeRF and static scenes keep TV on the
+# decoded planes at their baseline's weights.
+QUICK_VIDEO_TV_ON = "coefficients"
+QUICK_VIDEO_TV_SCALE = 10.0
+
 
 def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg = (hexplane_config if scene.dynamic else tensorf_config)(preset, scene)
@@ -55,6 +67,11 @@ def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=weight)  # type: ignore[attr-defined]
     if preset == "quick":
         cfg.optim.highpass_lr_scale = QUICK_HIGHPASS_LR_SCALE
+        if scene.dynamic and dynamic_family(scene) == "plenoptic":
+            field = cfg.model.field
+            field.planes.tv_on = QUICK_VIDEO_TV_ON  # type: ignore[attr-defined]
+            field.tv_spatial *= QUICK_VIDEO_TV_SCALE
+            field.tv_temporal *= QUICK_VIDEO_TV_SCALE
     return cfg
 
 

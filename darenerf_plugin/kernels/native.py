@@ -1,6 +1,6 @@
 """The optional compiled CPU kernels: bilinear plane sampling (bilinear_cpu.cpp), the level-1 DTCWT
-(dtcwt_cpu.cpp), the video importance weights (importance_cpu.cpp) and the occupancy-grid lookup
-(occupancy_cpu.cpp); each file says why it exists.
+(dtcwt_cpu.cpp), the video importance weights (importance_cpu.cpp), the occupancy-grid lookup
+(occupancy_cpu.cpp) and the TV loss with its gradient (tv_cpu.cpp); each file says why it exists.
 
 It is compiled on first use with ``torch.utils.cpp_extension.load_inline`` (needs a C++ compiler and ninja;
 about 30 s on 2 cores, then cached under ``$TORCH_EXTENSIONS_DIR``). If compilation is impossible the caller
@@ -32,7 +32,8 @@ from torch import Tensor
 from darenerf_plugin.utils.locks import FileLock, LockHeld
 
 _SOURCES = [Path(__file__).with_name(n)
-            for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp", "occupancy_cpu.cpp")]
+            for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp", "occupancy_cpu.cpp",
+                      "tv_cpu.cpp")]
 
 
 def _ninja_on_path() -> None:
@@ -136,7 +137,7 @@ def load() -> Any | None:
             functions=["plane_sample", "plane_sample_backward", "plane_pair_sample", "plane_pair_sample_backward",
                        "plane_pair_sample_forward",
                        "dtcwt_l1_analysis", "dtcwt_l1_synthesis", "temporal_median_u8", "isg_weights",
-                       "ist_weights", "occupancy_query"],
+                       "ist_weights", "occupancy_query", "total_variation_fused"],
             extra_cflags=CFLAGS,
             extra_ldflags=["-fopenmp"],
             verbose=False,
@@ -187,6 +188,25 @@ class PlanePairSample(torch.autograd.Function):
         ia, wa, va, ib, wb, vb = ctx.saved_tensors
         g = load().plane_pair_sample_backward(grad.contiguous(), ia, wa, va, ib, wb, vb, ctx.num_rows)
         return g, None, None, None, None, None
+
+
+class TotalVariation(torch.autograd.Function):
+    """HexPlane's TV of ``x`` read as (B, H, W, K) (see tv_cpu.cpp); the gradient is computed in the forward, with
+    the value, and the backward scales it."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, b: int, h: int, w: int, k: int, width_weight: float) -> Tensor:
+        loss, grad = load().total_variation_fused(x.contiguous(), b, h, w, k, float(width_weight),
+                                                  bool(ctx.needs_input_grad[0]))
+        if ctx.needs_input_grad[0]:
+            ctx.save_for_backward(grad.view(x.shape))
+        return loss
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor, None, None, None, None, None]:
+        (grad,) = ctx.saved_tensors
+        return grad * grad_out, None, None, None, None, None
 
 
 def available() -> bool:

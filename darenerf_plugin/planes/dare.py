@@ -62,11 +62,13 @@ class DarePlaneConfig(PlaneParamConfig):
     plane keeps its lowpass there. Not in the paper (0 = off, its setting)."""
     tv_on: Literal["planes", "coefficients"] = "planes"
     """What the field's TV loss smooths. planes: the decoded planes, HexPlane's TV on what is sampled. coefficients:
-    the stored maps themselves: the TV of a plane's lowpass maps plus the TV of its 12 oriented subband maps per
-    channel, for each level (each a mean over its elements, as HexPlane's TV is over a plane's channels). The
-    paper's "TV on the direction-aware representation" (eq. 6) can be read either way; on the decoded planes, TV's
-    high-frequency gradient reaches the lowpass only through the synthesis lowpass filter, so it lands mostly on
-    the subbands."""
+    the coefficient maps themselves (with masks, the masked maps the inverse transform consumes): the TV of a
+    plane's lowpass maps plus the TV of its 12 oriented subband maps per channel, for each level (each a mean over
+    its elements, as HexPlane's TV is over a plane's channels). The paper's "TV on the direction-aware
+    representation" (eq. 6) can be read either way; on the decoded planes, TV's high-frequency gradient reaches the
+    lowpass only through the synthesis lowpass filter, so it lands mostly on the subbands and barely smooths the
+    lowpass map. The quick video presets use coefficients (at ten times the paper's weights), every other preset
+    planes."""
 
     def problems(self) -> Iterator[tuple[str, str]]:
         """A negative weight would reward keeping every coefficient, or growing the subbands."""
@@ -166,8 +168,9 @@ class DarePlanes(PlaneParam):
         if self.config.tv_on == "planes":
             return [decoded]
         lo, hs = self.coefficients(index)
-        # (1, C, 6, h, w, 2) -> (1, 12 C, h, w): every real and imaginary part of every orientation as its own map
-        return [lo] + [h.permute(0, 1, 2, 5, 3, 4).reshape(1, -1, h.shape[3], h.shape[4]) for h in hs]
+        # the subbands in their (1, C, 6, h, w, 2) layout: total_variation takes every real and imaginary part of
+        # every orientation as its own map
+        return [lo] + list(hs)
 
     def losses(self) -> dict[str, Tensor]:
         out: dict[str, Tensor] = {}

@@ -150,6 +150,26 @@ def test_quick_video_preset_has_the_occlusion_loss_for_every_method(method):
     assert registry.method(method).make_config("quick", _scene("dnerf")).model.occlusion_weight == 0.0
 
 
+@pytest.mark.parametrize("family", list(EXPECTED))
+def test_quick_video_preset_puts_dare_tv_on_the_coefficients_at_ten_times_the_paper(family):
+    """DaReNeRF's quick Plenoptic preset takes TV on the stored coefficient maps at 10x the paper's weights (1e-4 /
+    2e-4; BENCHMARKS.md "Video rigs: TV on the coefficient maps"); HexPlane's keeps the paper's 1e-5 / 2e-5, and every
+    other family keeps TV on the decoded planes at its baseline's weights."""
+    methods, values = EXPECTED[family]
+    base = registry.method(methods[0]).make_config("quick", _scene(family)).model.field
+    for method in methods[1:]:
+        field = registry.method(method).make_config("quick", _scene(family)).model.field
+        if family == "plenoptic":
+            assert (base.tv_spatial, base.tv_temporal) == (values["tv_spatial"], values["tv_temporal"]) == (1e-5, 2e-5)
+            assert (field.planes.tv_on, field.tv_spatial, field.tv_temporal) == ("coefficients", 1e-4, 2e-4), method
+        else:
+            assert (field.planes.tv_on, field.tv_spatial, field.tv_temporal) == \
+                ("planes", base.tv_spatial, base.tv_temporal), (family, method)
+        # the paper presets keep the paper's TV on the decoded planes
+        paper = registry.method(method).make_config("paper", _scene(family)).model.field
+        assert (paper.planes.tv_on, paper.tv_spatial) == ("planes", values["tv_spatial"]), (family, method)
+
+
 def test_a_changed_preset_value_is_reported():
     """The comparison of the test above can fail: one changed value is exactly what it reports."""
     cfg = registry.method("hexplane").make_config("paper", _scene("dnerf"))

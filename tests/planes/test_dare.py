@@ -137,13 +137,27 @@ def test_decoding_is_cached_without_grad_and_invalidated_by_updates():
     torch.testing.assert_close(c[0] - a[0], torch.ones_like(a[0]), atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("kind,baseline", [("dynamic", "hexplane"), ("static", "tensorf")])
+def _scene(kind: str):
+    if kind == "video":  # a Plenoptic rig: forward-facing, no alpha
+        return dataclasses.replace(default_scene_info("dynamic"), family="plenoptic", forward_facing=True,
+                                   has_alpha=False, num_times=30)
+    return default_scene_info(kind)
+
+
+@pytest.mark.parametrize("kind,baseline", [("dynamic", "hexplane"), ("video", "hexplane"), ("static", "tensorf")])
 @pytest.mark.parametrize("preset", ["quick", "paper"])
 def test_darenerf_differs_from_its_baseline_only_in_the_planes(kind, baseline, preset):
-    scene = default_scene_info(kind)
+    scene = _scene(kind)
     dare = registry.method("darenerf").make_config(preset, scene)
     base = registry.method(baseline).make_config(preset, scene)
     assert isinstance(dare.model.field.planes, DarePlaneConfig)
+    # the quick video preset's TV acts on the coefficient maps at ten times the baseline's weights
+    video_quick = kind == "video" and preset == "quick"
+    assert dare.model.field.planes.tv_on == ("coefficients" if video_quick else "planes")
+    scale = 10.0 if video_quick else 1.0
+    df, bf = dare.model.field, base.model.field
+    assert (df.tv_spatial, df.tv_temporal) == (bf.tv_spatial * scale, bf.tv_temporal * scale)
+    df.tv_spatial, df.tv_temporal = bf.tv_spatial, bf.tv_temporal
     dare.model.field.planes = DensePlaneConfig()
     dare.method_name = base.method_name
     # the quick presets train the wavelet subbands at a quarter of the grid rate; the paper's one rate otherwise
@@ -153,7 +167,7 @@ def test_darenerf_differs_from_its_baseline_only_in_the_planes(kind, baseline, p
     dare.optim.highpass_lr_scale = base.optim.highpass_lr_scale
     assert serialize.to_dict(dare) == serialize.to_dict(base)
     # and the built fields have exactly the baseline's parameters (same seed -> same tensors)
-    ctx = FieldContext(dynamic=kind == "dynamic", num_times=8, grid_reso=(12, 14, 10), time_reso=6)
+    ctx = FieldContext(dynamic=kind != "static", num_times=8, grid_reso=(12, 14, 10), time_reso=6)
     torch.manual_seed(3)
     fa = dare.model.field.setup(context=ctx)
     torch.manual_seed(3)
