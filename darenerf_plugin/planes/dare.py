@@ -62,7 +62,7 @@ class DarePlaneConfig(PlaneParamConfig):
     plane keeps its lowpass there. Not in the paper (0 = off, its setting)."""
     tv_on: Literal["planes", "coefficients"] = "planes"
     """What the field's TV loss smooths. planes: the decoded planes, HexPlane's TV on what is sampled. coefficients:
-    the coefficient maps themselves (with masks, the masked maps the inverse transform consumes): the TV of a
+    the stored coefficient maps themselves (with masks, before masking): the TV of a
     plane's lowpass maps plus the TV of its 12 oriented subband maps per channel, for each level (each a mean over
     its elements, as HexPlane's TV is over a plane's channels). The paper's "TV on the direction-aware
     representation" (eq. 6) can be read either way; on the decoded planes, TV's high-frequency gradient reaches the
@@ -167,10 +167,11 @@ class DarePlanes(PlaneParam):
     def tv_maps(self, index: int, decoded: Tensor) -> list[Tensor]:
         if self.config.tv_on == "planes":
             return [decoded]
-        lo, hs = self.coefficients(index)
-        # the subbands in their (1, C, 6, h, w, 2) layout: total_variation takes every real and imaginary part of
-        # every orientation as its own map
-        return [lo] + list(hs)
+        # the stored maps, not the masked ones: with DaReNeRF-S's straight-through masks, TV on the masked maps
+        # pulls the logits of kept coefficients beside pruned ones down, pruning for smoothness rather than for
+        # the data. The subbands in their (1, C, 6, h, w, 2) layout: total_variation takes every real and
+        # imaginary part of every orientation as its own map.
+        return [self.lowpass[index]] + list(self.highpass[index])
 
     def losses(self) -> dict[str, Tensor]:
         out: dict[str, Tensor] = {}

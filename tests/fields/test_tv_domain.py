@@ -30,7 +30,7 @@ def _field(planes_cfg, dynamic: bool = True):
 
 
 def _coefficient_maps(planes, index: int) -> list[torch.Tensor]:
-    lo, hs = planes.coefficients(index)
+    lo, hs = planes.lowpass[index], list(planes.highpass[index])  # the stored maps (unmasked)
     maps = [lo]
     for h in hs:  # (1, C, 6, h, w, 2): one (h, w) map per channel, orientation and part
         c, o, hh, ww, two = h.shape[1:]
@@ -93,3 +93,23 @@ def test_a_static_scene_smooths_its_dense_lines_in_either_domain():
     out = field.losses(st, scale=1.0)
     temporal = sum(total_variation(q, RATIO) for g in ("density", "app") for q in st.partners[g])
     assert torch.allclose(out["tv_temporal"], TV_T * temporal, rtol=1e-6)
+
+
+def test_with_masks_tv_on_the_coefficients_smooths_the_stored_maps_and_leaves_the_logits_alone():
+    """DaReNeRF-S: the TV acts on the stored coefficients, not on the masked ones (a pruned coefficient still
+    counts, and no TV gradient reaches the mask logits), so the masks prune for the data and the mask loss only."""
+    field = _field(DarePlaneConfig(tv_on="coefficients", masks=True))
+    with torch.no_grad():
+        for hs in field.planes.highpass:
+            for h in hs:
+                h.copy_(torch.randn_like(h))
+        for m in field.planes.mask_logits():  # prune about half of every map
+            m.copy_(torch.randn_like(m))
+    out = field.losses(field.prepare(), scale=1.0)
+    spatial = sum(total_variation(m) for i in range(6) for m in _coefficient_maps(field.planes, i))
+    assert torch.allclose(out["tv_spatial"], TV_S * spatial, rtol=1e-6)
+    masked = sum(total_variation(m) for i in range(6) for m in [field.planes.coefficients(i)[0]])
+    stored = sum(total_variation(field.planes.lowpass[i]) for i in range(6))
+    assert abs(float(masked.detach()) - float(stored.detach())) > 1e-3  # the masks do change the maps
+    (out["tv_spatial"] + out["tv_temporal"]).backward()
+    assert all(m.grad is None or float(m.grad.abs().max()) == 0.0 for m in field.planes.mask_logits())
