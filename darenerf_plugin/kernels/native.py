@@ -199,7 +199,7 @@ class TotalVariation(torch.autograd.Function):
         loss, grad = load().total_variation_fused(x.contiguous(), b, h, w, k, float(width_weight),
                                                   bool(ctx.needs_input_grad[0]))
         if ctx.needs_input_grad[0]:
-            ctx.save_for_backward(grad.view(x.shape))
+            ctx.save_for_backward(grad)
         return loss
 
     @staticmethod

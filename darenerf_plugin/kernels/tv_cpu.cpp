@@ -4,8 +4,9 @@
 // times as many values (the level-1 lowpass at full size and 12 subband maps at half size per channel). Its
 // PyTorch twin (kernels/regularizers.py) makes about ten passes for value and gradient (two differences, their
 // squares and sums, then the same in reverse): on one thread at the quick video preset's final grid the twin's
-// coefficient TV took 0.33 s a step, this kernel 0.05 s (BENCHMARKS.md, "Video rigs: TV on the coefficient maps").
-// Here each row is read once, its gradient written once, in the forward; the backward scales the saved gradient. tests/kernels/test_tv_native.py compares it with the twin.
+// coefficient TV took 137 ms a step, this kernel 23 ms (benchmarks/bench_tv.py; BENCHMARKS.md, "Video rigs: TV on
+// the coefficient maps"). Here each row is read once and its gradient written once, in the forward; the backward
+// scales the saved gradient. tests/kernels/test_tv_native.py compares it with the twin.
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 #include <algorithm>
