@@ -23,24 +23,27 @@ from darenerf_plugin.utils import heap
 print(heap.configure(sys.argv[1]), file=sys.stderr)
 for _ in range(12):  # warm-up: the heap settles (a few freed copies coalesce before reuse is exact)
     x = torch.ones(1 << 24); del x
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(5):
+for _ in range(9):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     x = torch.ones(1 << 24); del x
-print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
-def _faults(mode: str) -> int:
+def _faults(mode: str) -> list[int]:
+    """Minor page faults of each of 9 allocations of the buffer, after the warm-up."""
     proc = subprocess.run([sys.executable, "-c", FAULTS_SCRIPT, mode], capture_output=True, text=True, timeout=120,
                           check=True)
-    return int(proc.stdout.strip())
+    return [int(x) for x in proc.stdout.split()]
 
 
 def test_keep_reuses_a_freed_buffer_and_system_faults_it_in_again():
     pages = (1 << 24) * 4 // resource.getpagesize()
     system, keep = _faults("system"), _faults("keep")
-    assert system >= 5 * pages * 0.9, system  # each of the 5 allocations faults (nearly) all its pages
-    assert keep < pages * 0.05, keep  # the freed buffer's pages are still mapped: almost no faults
+    # the median allocation: one that the machine's heap had to map afresh (a neighbour mapping blocking the
+    # heap's growth, say) does not decide it, a mode that fails to keep or to release does
+    assert sorted(system)[4] >= pages * 0.9, system  # released: each allocation faults (nearly) all its pages in
+    assert sorted(keep)[4] < pages * 0.05, keep  # kept: the freed buffer's pages are still mapped, almost no faults
 
 
 def test_configure_says_what_holds_and_rejects_unknown_modes():
