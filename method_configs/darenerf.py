@@ -19,21 +19,22 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # barely moves drifts by about lr * lambda / (lambda + eps) per step, so what decides whether a short run prunes is
 # the product lambda * lr_grid, not lambda alone. At the paper's 1e-11 the drift is 1e-3 lr, and in a few thousand
 # steps no logit falls from its initial +1 to below 0 (measured: kept fraction 1.0 after 300 steps on twister). The
-# product 2e-11 is the one measured on the D-NeRF, static and video families (LLFF, also at 0.02, not measured;
-# BENCHMARKS.md, "DaReNeRF-S: the quick preset's mask weight"):
-# 5e-10 at D-NeRF's lr 0.04 (step 1000: twister -0.07 dB, 3.3 % kept, a model file of 0.54 % of the dense planes;
-# pinwheel +0.29 dB, 0.44 %; 1e-9 there pruned further for -0.27 / +0.09 dB), 1e-9 at the static and video rate
-# 0.02 (toys +0.32 dB, 0.54 %; after the 2500 steps of the video preset, seeds 1 / 2: kitchen -0.32 / -0.17 dB at
-# 0.96 / 0.93 %, studio +0.03 / -1.08 dB at 0.48 / 0.47 %). Half the product prunes nothing in the run: 5e-10 at
-# lr 0.02 kept 99.9 % on toys at step 1000 and 99.6 % on kitchen after all 2500 steps (+0.05 dB, a file of 5.4 %).
-QUICK_MASK_RATE = 2e-11
+# product 2.8e-11 is measured on the D-NeRF, static and video families (LLFF, also at 0.02, not measured), with the
+# model file measured against DaReNeRF's dense size (BENCHMARKS.md, "DaReNeRF-S's size against DaReNeRF's dense
+# model"): 7e-10 at D-NeRF's lr 0.04 (step 1000, seed 42: twister -0.11 dB at 0.82 %, pinwheel +0.32 dB at 0.66 %;
+# the earlier 2e-11's 5e-10 left twister's file at 1.08 %), 1.4e-9 at the static and video rate 0.02 (toys -0.10 dB
+# at 0.88 %; on the videos no one weight met both goals on both rigs: at 1.4e-9 kitchen -0.31 / -2.78 dB at 1.07 %,
+# studio -0.66 / -0.96 dB at 0.51 % (two seeds each); at 1e-9 studio -0.28 dB at 0.89 %, kitchen's file 1.8 %). Half of
+# 2e-11 prunes nothing in the run: 5e-10 at lr 0.02 kept 99.9 % on toys at step 1000 and 99.6 % on kitchen after
+# all 2500 steps.
+QUICK_MASK_RATE = 2.8e-11
 
 
 def quick_mask_weight(lr_grid: float) -> float:
     """lambda_m of the quick presets for the preset's plane learning rate (see QUICK_MASK_RATE). It is fixed when
     the config is built: a run that changes ``--optim.lr-grid`` keeps it, and can set
     ``--model.field.planes.mask-weight`` to match."""
-    # to 6 significant digits, so that config.json says 1e-09 rather than 9.999999999999999e-10
+    # to 6 significant digits, so that config.json says 1.4e-09 rather than 1.4000000000000001e-09
     return float(f"{QUICK_MASK_RATE / lr_grid:.6g}")
 
 

@@ -27,7 +27,7 @@ from torch import Tensor
 from darenerf_plugin.eval import metrics
 from darenerf_plugin.eval.lpips import LPIPSUnavailable, lpips_distance
 from darenerf_plugin.utils.io import atomic_write_text
-from darenerf_plugin.utils.sizes import parameter_bytes
+from darenerf_plugin.utils.sizes import dense_model_bytes
 
 LPIPS_NETS = ("alex", "vgg")
 IMAGE_METRICS = ("psnr", "ssim", "ms_ssim", "dssim")
@@ -206,7 +206,7 @@ def eval_json(loaded: Any, ev: ImageEvaluation, extra_results: dict[str, Any] | 
     results = ev.summary()
     net = paper_lpips_net(pipeline.train.family)
     results["lpips"], results["lpips_std"] = results.get(f"lpips_{net}"), results.get(f"lpips_{net}_std")
-    dense = parameter_bytes(pipeline.model)
+    dense = dense_model_bytes(pipeline.model)
     results["model_bytes"] = dense
     results["model_bytes_dense"] = dense
     if extra_results:

@@ -73,7 +73,7 @@ from darenerf_plugin.export import codec
 from darenerf_plugin.planes.base import PlaneParam
 from darenerf_plugin.planes.dare import DarePlanes
 from darenerf_plugin.utils.io import atomic_write
-from darenerf_plugin.utils.sizes import parameter_bytes
+from darenerf_plugin.utils.sizes import dense_model_bytes
 
 MAGIC = b"\x89DRN\r\n\x1a\n"
 VERSION = 1
@@ -135,7 +135,8 @@ class ExportSummary:
     Attributes:
         path: the file (None when encoded in memory only).
         file_bytes: its size.
-        dense_bytes: fp32 bytes of all model parameters (``results.model_bytes_dense``).
+        dense_bytes: fp32 bytes of the finished model's parameters, mask logits not counted
+            (``results.model_bytes_dense``, ``utils.sizes.dense_model_bytes``).
         coefficients: coefficients of the plane parameterisation (lowpass + highpass, or texels).
         kept: coefficients stored (all of them unless masked).
         masked: whether the planes carry DaReNeRF-S masks.
@@ -275,7 +276,7 @@ def summarize(model: nn.Module, data: bytes, header: dict[str, Any], path: Path 
     written)."""
     coeffs = [e for e in header["tensors"] if e["kind"] == "quantized"]
     return ExportSummary(
-        path=path, file_bytes=len(data), dense_bytes=parameter_bytes(model),
+        path=path, file_bytes=len(data), dense_bytes=dense_model_bytes(model),
         coefficients=sum(math.prod(e["shape"]) for e in coeffs), kept=sum(e["count"] for e in coeffs),
         masked=any(e["mask"] is not None for e in coeffs),
         section_bytes={s["name"]: s["length"] for s in header["sections"]},

@@ -109,6 +109,11 @@ class PlaneParam(nn.Module, abc.ABC):
         group, see ``--optim.highpass-lr-scale``); none for parameterisations without them."""
         return []
 
+    def training_only_parameters(self) -> list[nn.Parameter]:
+        """Parameters that only training needs and the finished model does not hold (DaReNeRF-S's mask logits,
+        which the exported file replaces by one bit per coefficient): left out of the dense model size."""
+        return []
+
     def tv_maps(self, index: int, decoded: Tensor) -> list[Tensor]:
         """The maps the field's total-variation loss acts on for plane ``index``, whose decoded form is
         ``decoded`` (default: the decoded plane itself, HexPlane's TV)."""

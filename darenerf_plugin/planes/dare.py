@@ -158,6 +158,9 @@ class DarePlanes(PlaneParam):
             out += [m for ms in self.highpass_mask for m in ms]
         return out
 
+    def training_only_parameters(self) -> list[nn.Parameter]:
+        return self.mask_logits()  # type: ignore[return-value]
+
     def lowpass_parameters(self) -> list[nn.Parameter]:
         return list(self.lowpass)
 

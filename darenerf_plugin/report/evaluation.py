@@ -6,8 +6,9 @@ makes the means null). The report evaluates a trainer's live model (no checkpoin
 
 Sizes:
 
-* ``dense_bytes``: every parameter at its stored precision (what the checkpoint's model holds; for DaReNeRF the
-  DTCWT coefficients, 4x the dense plane texels at level 1, and for DaReNeRF-S the masks too).
+* ``dense_bytes``: the finished model's parameters at their stored precision (for DaReNeRF the DTCWT
+  coefficients, 4x the dense plane texels at level 1; DaReNeRF-S's mask logits are training state and not
+  counted, so its dense size is DaReNeRF's: ``utils.sizes.dense_model_bytes``).
 * ``kept_bytes`` (masked models only): the MWN quick estimate -- fp32 for each coefficient the hard masks keep,
   1 bit per mask entry, fp32 for every other parameter. An estimate, labelled as such.
 * ``compressed_bytes``: the size of the model file ``darenerf-export`` writes (encoded in memory).
@@ -23,7 +24,7 @@ from darenerf_plugin.eval.lpips import lpips_available
 from darenerf_plugin.export.evaluation import compressed_summary
 from darenerf_plugin.export.model_file import find_plane_param
 from darenerf_plugin.planes.dare import DarePlanes
-from darenerf_plugin.utils.sizes import parameter_bytes
+from darenerf_plugin.utils.sizes import dense_model_bytes
 
 REPORT_METRICS = ("psnr", "ssim", "dssim")
 """The metrics of every report evaluation, before LPIPS."""
@@ -68,7 +69,7 @@ def per_image_columns(ev: ImageEvaluation) -> dict[str, list[Any]]:
 
 def sizes(model: Any) -> dict[str, Any]:
     """dense_bytes, and for masked DaRe planes kept_bytes / sparsity (see the module docstring)."""
-    dense = parameter_bytes(model)
+    dense = dense_model_bytes(model)
     out: dict[str, Any] = {"dense_bytes": dense, "kept_bytes": None, "sparsity": None}
     found = find_plane_param(model)
     planes = found[1] if found is not None else None

@@ -22,7 +22,8 @@ from darenerf_plugin.errors import ConfigError
 from darenerf_plugin.export import ExportOptions, load_model_file, read_model_file, write_model_file
 from darenerf_plugin.engine.evaluate import evaluate_images
 from darenerf_plugin.export.evaluation import compressed_results
-from darenerf_plugin.export.model_file import MAGIC, PREAMBLE, decode_model, encode_model
+from darenerf_plugin.utils.sizes import dense_model_bytes, parameter_bytes
+from darenerf_plugin.export.model_file import MAGIC, PREAMBLE, decode_model, encode_model, summarize
 
 # few components and a 16^3 grid keep training and decoding cheap on 2 CPU cores; planes of unit scale (instead
 # of 0.1) and density shift 0 (instead of -10) make the barely trained field opaque and its colours vary, so its
@@ -97,6 +98,19 @@ def assert_round_trip(model, header, state):
 def render_image(loaded, i=0):
     batch, _ = loaded.pipeline.datamanager.eval_image(i)
     return loaded.pipeline.model.render(batch)["rgb"]
+
+
+def test_darenerf_s_dense_size_is_darenerfs_and_leaves_its_mask_logits_out(dynamic_scene):
+    """The reference of every compression ratio: DaReNeRF-S's dense size is that of the DaReNeRF it compresses
+    (same planes, same MLP), not that plus one fp32 logit per coefficient, which training alone needs."""
+    dare, dare_s = build_model("darenerf", dynamic_scene), build_model("darenerf-s", dynamic_scene)
+    logits = dare_s.field.planes.mask_logits()
+    n = dare_s.field.planes.num_coefficients()
+    assert sum(m.numel() for m in logits) == n > 0
+    assert dense_model_bytes(dare_s) == dense_model_bytes(dare) == parameter_bytes(dare)
+    assert parameter_bytes(dare_s) == dense_model_bytes(dare_s) + 4 * n
+    data, header = encode_model(dare_s)
+    assert summarize(dare_s, data, header).dense_bytes == parameter_bytes(dare)
 
 
 # ----------------------------------------------------------------------------------------------- DaReNeRF-S run
