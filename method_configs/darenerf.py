@@ -21,12 +21,12 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # steps no logit falls from its initial +1 to below 0 (measured: kept fraction 1.0 after 300 steps on twister). The
 # product 2.8e-11 is measured on the D-NeRF, static and video families (LLFF, also at 0.02, not measured), with the
 # model file measured against DaReNeRF's dense size (BENCHMARKS.md, "DaReNeRF-S's size against DaReNeRF's dense
-# model"): 7e-10 at D-NeRF's lr 0.04 (step 1000, seed 42: twister -0.11 dB at 0.82 %, pinwheel +0.32 dB at 0.66 %;
-# the earlier 2e-11's 5e-10 left twister's file at 1.08 %), 1.4e-9 at the static and video rate 0.02 (toys -0.10 dB
-# at 0.88 %; on the videos no one weight met both goals on both rigs: at 1.4e-9 kitchen -0.31 / -2.78 dB at 1.07 %,
-# studio -0.66 / -0.96 dB at 0.51 % (two seeds each); at 1e-9 studio -0.28 dB at 0.89 %, kitchen's file 1.8 %). Half of
-# 2e-11 prunes nothing in the run: 5e-10 at lr 0.02 kept 99.9 % on toys at step 1000 and 99.6 % on kitchen after
-# all 2500 steps.
+# model"): 7e-10 at D-NeRF's lr 0.04 (step 1000, seeds 42 / 1: twister -0.11 / +0.13 dB at 0.82 %, pinwheel +0.32 /
+# +0.33 dB at 0.66 %; the earlier 2e-11's 5e-10 left twister's file at 1.08 %), 1.4e-9 at the static and video rate
+# 0.02 (toys -0.10 / -0.02 dB at 0.88 %; on the videos no one weight met both goals on both rigs: at 1.4e-9 kitchen
+# -0.31 / -2.78 dB at 1.07 %, studio -0.66 / -0.96 dB at 0.51 % (two seeds each); at 1e-9 studio -0.28 dB at 0.89 %,
+# kitchen's file 1.8 %). Half of 2e-11 prunes nothing in the run: 5e-10 at lr 0.02 kept 99.9 % on toys at step 1000
+# and 99.6 % on kitchen after all 2500 steps.
 QUICK_MASK_RATE = 2.8e-11
 
 
