@@ -33,6 +33,7 @@ from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
 from darenerf_plugin.engine.loading import load_run
 from darenerf_plugin.export.model_file import encode_model, find_plane_param, summarize
 from darenerf_plugin.planes.dare import DarePlanes
+from darenerf_plugin.planes.masks import kept_fraction
 from darenerf_plugin.utils.sizes import dense_model_bytes
 
 
@@ -45,7 +46,7 @@ def dare_planes(model: nn.Module, run: Path) -> DarePlanes:
 
 def coefficient_tensors(planes: DarePlanes) -> list[nn.Parameter]:
     """Every coefficient tensor, in mask_logits() order (the lowpass maps, then each plane's subbands)."""
-    return list(planes.lowpass) + [h for hs in planes.highpass for h in hs]
+    return planes.lowpass_parameters() + planes.highpass_parameters()
 
 
 def thresholds(tensors: list[torch.Tensor], keep: float, scope: str) -> list[float]:
@@ -90,10 +91,8 @@ def file_row(model: nn.Module, dense_bytes: int) -> dict[str, Any]:
 
 
 def lowpass_kept(planes: DarePlanes) -> float | None:
-    if planes.lowpass_mask is None:
-        return None
-    kept = sum(int((m >= 0).sum()) for m in planes.lowpass_mask)
-    return kept / sum(m.numel() for m in planes.lowpass_mask)
+    """Kept fraction of the lowpass coefficients (None without lowpass masks)."""
+    return None if planes.lowpass_mask is None else kept_fraction(list(planes.lowpass_mask))
 
 
 def study_run(run: Path, keeps: list[float], scope: str, n_images: int, step: int | None) -> dict[str, Any]:

@@ -57,7 +57,8 @@ QUICK_HIGHPASS_LR_SCALE = 0.25
 # kitchen (-0.19 / +2.35 / +0.35) and lowered it on studio on average (-0.04 / -0.32 / +0.03), so its preset keeps
 # the paper's (BENCHMARKS.md, "Video rigs: TV on the coefficient maps"). D-NeRF and static scenes keep TV on the
 # decoded planes at their baseline's weights. DaReNeRF-S takes the same TV (it is DaReNeRF with masks), and on the
-# videos it then falls 0.5-2.5 dB below DaReNeRF ("DaReNeRF-S with the coefficient TV on the videos").
+# videos it then falls 0.3-2.8 dB below DaReNeRF ("DaReNeRF-S with the coefficient TV on the videos", "DaReNeRF-S's
+# size against DaReNeRF's dense model").
 QUICK_VIDEO_TV_ON = "coefficients"
 QUICK_VIDEO_TV_SCALE = 10.0
 

@@ -62,7 +62,7 @@ class DarePlaneConfig(PlaneParamConfig):
     plane keeps its lowpass there. Not in the paper (0 = off, its setting)."""
     tv_on: Literal["planes", "coefficients"] = "planes"
     """What the field's TV loss smooths. planes: the decoded planes, HexPlane's TV on what is sampled. coefficients:
-    the stored coefficient maps themselves (with masks, before masking): the TV of a
+    the stored coefficient maps themselves (for DaReNeRF-S the stored values, not the masked ones): the TV of a
     plane's lowpass maps plus the TV of its 12 oriented subband maps per channel, for each level (each a mean over
     its elements, as HexPlane's TV is over a plane's channels). The paper's "TV on the direction-aware
     representation" (eq. 6) can be read either way; on the decoded planes, TV's high-frequency gradient reaches the

@@ -36,4 +36,6 @@ def test_attached_masks_prune_what_the_threshold_says_and_decode_as_darenerf_s(l
         for dst, src in zip(diag.coefficient_tensors(ref), tensors):
             dst.copy_(torch.where(src.abs() >= thr[0], src, torch.zeros(())))
         assert all(torch.allclose(x, y, atol=1e-6) for x, y in zip(masked, ref.decode()))
-        assert diag.lowpass_kept(planes) is not None
+        n_low = len(planes.lowpass)
+        low_kept = sum(int((t.abs() >= thr[0]).sum()) for t in tensors[:n_low])
+        assert diag.lowpass_kept(planes) == low_kept / sum(t.numel() for t in tensors[:n_low])
