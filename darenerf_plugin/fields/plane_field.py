@@ -240,15 +240,19 @@ class PlaneField(Field):
         out: dict[str, Tensor] = {}
         tv_scale = scale if cfg.tv_decay_with_lr else 1.0
         if cfg.tv_spatial > 0:
-            out["tv_spatial"] = cfg.tv_spatial * tv_scale * sum(
-                total_variation(m) for i, g in enumerate(GROUPS) for k, p in enumerate(state.planes[g])
+            # the weight goes into each term (the kernel weights value and gradient in one pass) rather than onto
+            # the sum, where the backward would scale every map's gradient again
+            w = cfg.tv_spatial * tv_scale
+            out["tv_spatial"] = sum(
+                total_variation(m, weight=w) for i, g in enumerate(GROUPS) for k, p in enumerate(state.planes[g])
                 for m in self.planes.tv_maps(3 * i + k, p))
         if cfg.tv_temporal > 0:
             # spatio-temporal planes follow the 2-D planes in the parameterisation; a static scene's lines are
             # always dense
             maps = ((lambda j, q: self.planes.tv_maps(6 + j, q)) if self.dynamic else (lambda j, q: [q]))
-            out["tv_temporal"] = cfg.tv_temporal * tv_scale * sum(
-                total_variation(m, cfg.tv_time_axis_ratio) for i, g in enumerate(GROUPS)
+            w = cfg.tv_temporal * tv_scale
+            out["tv_temporal"] = sum(
+                total_variation(m, cfg.tv_time_axis_ratio, w) for i, g in enumerate(GROUPS)
                 for k, q in enumerate(state.partners[g]) for m in maps(3 * i + k, q))
         l1 = cfg.l1_density if int(self.occupancy_updates) == 0 else cfg.l1_density_after_occupancy
         if l1 > 0:

@@ -191,12 +191,12 @@ class PlanePairSample(torch.autograd.Function):
 
 
 class TotalVariation(torch.autograd.Function):
-    """HexPlane's TV of ``x`` read as (B, H, W, K) (see tv_cpu.cpp); the gradient is computed in the forward, with
-    the value, and the backward scales it."""
+    """``weight`` times HexPlane's TV of ``x`` read as (B, H, W, K) (see tv_cpu.cpp); the gradient is computed in
+    the forward, with the value and already weighted, and the backward hands it on."""
 
     @staticmethod
-    def forward(ctx: Any, x: Tensor, b: int, h: int, w: int, k: int, width_weight: float) -> Tensor:
-        loss, grad = load().total_variation_fused(x.contiguous(), b, h, w, k, float(width_weight),
+    def forward(ctx: Any, x: Tensor, b: int, h: int, w: int, k: int, width_weight: float, weight: float) -> Tensor:
+        loss, grad = load().total_variation_fused(x.contiguous(), b, h, w, k, float(width_weight), float(weight),
                                                   bool(ctx.needs_input_grad[0]))
         if ctx.needs_input_grad[0]:
             ctx.save_for_backward(grad)
@@ -204,9 +204,13 @@ class TotalVariation(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor, None, None, None, None, None]:
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[Tensor | None, ...]:
         (grad,) = ctx.saved_tensors
-        return grad * grad_out, None, None, None, None, None
+        # A loss summed into the total as it is gets grad_out 1: the saved gradient is the answer, and handing it
+        # on saves a pass over every value (16 M coefficients at the quick video preset's final grid).
+        if grad_out.numel() == 1 and bool(grad_out == 1):
+            return grad, None, None, None, None, None, None
+        return grad * grad_out, None, None, None, None, None, None
 
 
 def available() -> bool:

@@ -10,23 +10,24 @@ from darenerf_plugin.kernels import native
 
 
 def total_variation(plane: Float[Tensor, "1 c h w"] | Float[Tensor, "1 c 6 h w 2"],
-                    width_weight: float = 1.0) -> Tensor:
-    """HexPlane's TV: 2 * (sum (dH P)^2 / n_H + width_weight * sum (dW P)^2 / n_W).
+                    width_weight: float = 1.0, weight: float = 1.0) -> Tensor:
+    """HexPlane's TV times the loss weight: 2 * weight * (sum (dH P)^2 / n_H + width_weight * sum (dW P)^2 / n_W).
 
     n_H and n_W are the element counts of the finite differences, so TV is a mean and does not grow with the
     resolution. For spatio-temporal planes the width axis is time and HexPlane weights it by 2
     (``TV_t_s_ratio``); lines (width 1) have no width term. ``plane`` is a plane (1, C, H, W) or a DTCWT subband map
     (1, C, 6, H, W, 2), whose every orientation and real or imaginary part is a map of its own (the same value as
     the TV of its (1, 12 C, H, W) rearrangement, without the copy). On CPU the compiled kernel computes the value
-    and the gradient in one pass (``kernels/tv_cpu.cpp``); :func:`total_variation_reference` is its twin.
+    and the gradient in one pass (``kernels/tv_cpu.cpp``), with ``weight`` applied there, so that a term summed
+    into the loss costs no extra pass in the backward; :func:`total_variation_reference` is its twin.
     """
     b, h, w, k = _tv_layout(plane)
     if plane.device.type == "cpu" and plane.dtype in (torch.float32, torch.float64) and native.available():
-        return native.TotalVariation.apply(plane, b, h, w, k, width_weight)
-    return total_variation_reference(plane, width_weight)
+        return native.TotalVariation.apply(plane, b, h, w, k, width_weight, weight)
+    return total_variation_reference(plane, width_weight, weight)
 
 
-def total_variation_reference(plane: Tensor, width_weight: float = 1.0) -> Tensor:
+def total_variation_reference(plane: Tensor, width_weight: float = 1.0, weight: float = 1.0) -> Tensor:
     """:func:`total_variation` in PyTorch operations (any device; the compiled kernel's twin)."""
     hd, wd = (-2, -1) if plane.dim() == 4 else (3, 4)
     out = plane.new_zeros(())
@@ -36,7 +37,7 @@ def total_variation_reference(plane: Tensor, width_weight: float = 1.0) -> Tenso
     if plane.shape[wd] > 1:
         dw = plane.narrow(wd, 1, plane.shape[wd] - 1) - plane.narrow(wd, 0, plane.shape[wd] - 1)
         out = out + width_weight * dw.square().sum() / dw.numel()
-    return 2.0 * out
+    return (2.0 * weight) * out
 
 
 def _tv_layout(plane: Tensor) -> tuple[int, int, int, int]:

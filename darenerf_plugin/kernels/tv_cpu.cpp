@@ -5,8 +5,9 @@
 // PyTorch twin (kernels/regularizers.py) makes about ten passes for value and gradient (two differences, their
 // squares and sums, then the same in reverse): on one thread at the quick video preset's final grid the twin's
 // coefficient TV took 137 ms a step, this kernel 23 ms (benchmarks/bench_tv.py; BENCHMARKS.md, "Video rigs: TV on
-// the coefficient maps"). Here each row is read once and its gradient written once, in the forward; the backward
-// scales the saved gradient. tests/kernels/test_tv_native.py compares it with the twin.
+// the coefficient maps"). Here each row is read once and its gradient written once, in the forward, already
+// scaled by the loss weight; the backward hands the saved gradient on as it is (it scales it only when the loss
+// above is scaled again, e.g. by a chunk's share). tests/kernels/test_tv_native.py compares it with the twin.
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 #include <algorithm>
@@ -17,15 +18,16 @@
 
 // x: contiguous, B * H * W * K values read as (B, H, W, K): differences along H (stride W * K) and along W
 // (stride K); K = 1 for a plane (1, C, H, W), 2 for a subband map (1, C, 6, H, W, 2). The loss is
-// 2 * (sum dH^2 / nH + width_weight * sum dW^2 / nW), nH and nW the numbers of differences.
+// 2 * weight * (sum dH^2 / nH + width_weight * sum dW^2 / nW), nH and nW the numbers of differences; the loss
+// weight is applied here, to the value and the gradient alike, so that autograd's backward has nothing to scale.
 // Returns {loss (0-d, x's dtype), d loss / d x (x's shape; undefined unless with_grad)}.
 std::vector<torch::Tensor> total_variation_fused(torch::Tensor x, int64_t B, int64_t H, int64_t W, int64_t K,
-                                                 double width_weight, bool with_grad) {
+                                                 double width_weight, double weight, bool with_grad) {
   TORCH_CHECK(x.device().is_cpu() && x.is_contiguous(), "x must be a contiguous CPU tensor");
   TORCH_CHECK(B >= 1 && H >= 1 && W >= 1 && K >= 1 && x.numel() == B * H * W * K,
               "x must hold B * H * W * K values");
-  const double ch = H > 1 ? 2.0 / double(B * (H - 1) * W * K) : 0.0;
-  const double cw = W > 1 ? 2.0 * width_weight / double(B * H * (W - 1) * K) : 0.0;
+  const double ch = H > 1 ? 2.0 * weight / double(B * (H - 1) * W * K) : 0.0;
+  const double cw = W > 1 ? 2.0 * weight * width_weight / double(B * H * (W - 1) * K) : 0.0;
   torch::Tensor grad = with_grad ? torch::empty_like(x) : torch::Tensor();
   const int64_t rows = B * H, row = W * K;
   // one partial sum per row, added up in order afterwards: the same loss whatever the thread count

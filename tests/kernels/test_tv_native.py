@@ -1,7 +1,7 @@
 """The compiled TV (value and gradient in one pass) equals its PyTorch twin: planes (1, C, H, W) and subband maps
 (1, C, 6, H, W, 2) of odd, thin and single-texel sizes, both time-axis weights, float32 and float64, a
 non-contiguous input; a subband map's TV is the TV of its (1, 12 C, H, W) rearrangement; and the field's TV loss
-uses it on CPU."""
+uses it on CPU; the loss weight applied in the kernel equals the weighted twin."""
 
 import pytest
 import torch
@@ -59,6 +59,35 @@ def test_golden_values_of_a_two_by_two_plane():
     assert float(total_variation(p.detach())) == 18.0 and float(total_variation(p.detach(), 2.0)) == 23.0
     (g,) = torch.autograd.grad(total_variation(p), p)
     torch.testing.assert_close(g, torch.tensor([[[[-6.0, -4.0], [0.0, 10.0]]]], dtype=torch.float64))
+
+
+@pytest.mark.parametrize("outer", [1.0, 3.0], ids=["summed as it is", "scaled again"])
+@pytest.mark.parametrize("shape", [(1, 5, 7, 9), (1, 4, 6, 5, 7, 2)], ids=["plane", "subband map"])
+def test_the_loss_weight_scales_value_and_gradient_in_the_kernel(shape, outer):
+    """weight * TV with its gradient from the kernel's forward: equal to the twin's, whether the backward gets 1
+    (the saved gradient handed on as it is) or another factor (scaled), and to weight times the unweighted TV."""
+    x = torch.randn(shape, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    w = 0.37
+    got = {}
+    for name, fn in (("kernel", total_variation), ("twin", total_variation_reference)):
+        leaf = x.clone().requires_grad_()
+        value = fn(leaf, 2.0, w)
+        (outer * value + 0.0 * leaf.sum()).backward()  # a second term, as the field's loss sums several
+        got[name] = (value.detach(), leaf.grad)
+    torch.testing.assert_close(got["kernel"][0], got["twin"][0], rtol=1e-12, atol=0)
+    torch.testing.assert_close(got["kernel"][1], got["twin"][1], rtol=1e-12, atol=1e-15)
+    torch.testing.assert_close(got["kernel"][0], w * total_variation(x, 2.0), rtol=1e-12, atol=0)
+    _, g_unweighted = _grad(native_tv, x, 2.0)  # d(3 * TV) / dx
+    torch.testing.assert_close(got["kernel"][1], (outer * w / 3.0) * g_unweighted, rtol=1e-12, atol=1e-15)
+
+
+def test_golden_values_of_a_weighted_two_by_two_plane():
+    """The plane above with weight 0.5: half of 18, half of each gradient value."""
+    p = torch.tensor([[[[0.0, 1.0], [2.0, 4.0]]]], dtype=torch.float64, requires_grad=True)
+    value = total_variation(p, 1.0, 0.5)
+    assert float(value.detach()) == 9.0
+    value.backward()
+    torch.testing.assert_close(p.grad, torch.tensor([[[[-3.0, -2.0], [0.0, 5.0]]]], dtype=torch.float64))
 
 
 def test_subband_map_tv_is_the_tv_of_its_rearranged_maps():
