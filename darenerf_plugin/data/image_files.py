@@ -49,13 +49,18 @@ class ImageLayout:
     mode: str
 
 
-def _layout(im, path: Path, field: str) -> ImageLayout:
+def _check_size(im, path: Path, field: str) -> None:
     w, h = im.size
     if w < 1 or h < 1:
         raise DataError(path, field, f"image header claims {w}x{h} pixels")
     if w * h > MAX_PIXELS:
         raise DataError(path, field, f"image header claims {w}x{h} pixels (over {MAX_PIXELS}); refused before "
                                      "decoding")
+
+
+def _layout(im, path: Path, field: str) -> ImageLayout:
+    _check_size(im, path, field)
+    w, h = im.size
     frames = getattr(im, "n_frames", 1)
     if frames != 1:
         raise DataError(path, field, f"the file holds {frames} frames; expected one image")
@@ -107,11 +112,15 @@ def read_image(path: Path, field: str) -> np.ndarray:
     from PIL import Image
 
     with _open(path, field) as im:
-        layout = _layout(im, path, field)
+        _check_size(im, path, field)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+                # decode before the layout reads the EXIF block: for a PNG, Pillow reads it by decoding the whole
+                # image, and a decode error there (swallowed, as a damaged EXIF block may sit beside good pixels)
+                # would leave a half-decoded image that a later load() returns without a word
                 im.load()
+                layout = _layout(im, path, field)
                 mode = im.mode
                 if mode.startswith("I"):  # 16-bit grey (I;16*, or I from PNG) -> 8 bits, rounded
                     grey = np.asarray(im, dtype=np.float64)

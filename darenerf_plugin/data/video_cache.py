@@ -69,13 +69,14 @@ class VideoInfo:
 
 
 def probe_video(path: Path) -> VideoInfo:
-    """Frame count and size from the container header, read with PyAV (imageio's pyav backend) without decoding.
+    """Frame count and size from the container header, read with PyAV (imageio's pyav backend), and the display
+    rotation from the first frame (the only one decoded).
 
     PyAV directly rather than ``imageio.v3.improps``: the plugin's ``close()`` runs ``gc.collect()`` (about 50 ms
     in a process holding torch), which would dominate ``scene_info`` for 20 videos.
 
     Raises:
-        DataError: the file is missing or not a readable video.
+        DataError: the file is missing or not a readable video, or it carries a display rotation.
     """
     import av
 
@@ -89,16 +90,32 @@ def probe_video(path: Path) -> VideoInfo:
             n, w, h = int(stream.frames), int(stream.codec_context.width), int(stream.codec_context.height)
             if n <= 0:  # some containers carry no frame count: count packets (demuxing decodes nothing)
                 n = sum(1 for p in container.demux(stream) if p.size)
+                container.seek(0)
+            rotation = _display_rotation(container, stream)
     except DataError:
         raise
     except Exception as exc:  # av.error.InvalidDataError and friends for non-videos
         raise DataError(path, "video", f"not a readable video ({type(exc).__name__}: {exc})") from None
     if n <= 0 or h <= 0 or w <= 0:
         raise DataError(path, "video", f"holds no video frames (header: {n} frames of {w}x{h})")
+    if rotation % 360:
+        # the same refusal as an image's EXIF orientation: frames extracted with FFmpeg (as for COLMAP) come out
+        # rotated, the frames decoded here do not, so the poses may describe other pixels than the ones trained on
+        raise DataError(path, "video", f"display rotation {rotation:g} degrees (a rotated video): camera poses may "
+                                       "have been computed on the stored or on the rotated pixels; re-encode it "
+                                       "upright without the rotation tag")
     if w * h > MAX_PIXELS:  # decoding one such frame would allocate gigabytes
         raise DataError(path, "video", f"header claims {w}x{h} pixels per frame (over {MAX_PIXELS}); refused before "
                                        "decoding")
     return VideoInfo(path=path, frames=n, width=w, height=h)
+
+
+def _display_rotation(container, stream) -> float:
+    """The stream's display rotation in degrees (0 without a display matrix), from the first decoded frame's side
+    data: PyAV exposes the display matrix on frames, not on the stream. One frame is decoded per video."""
+    for frame in container.decode(stream):
+        return float(getattr(frame, "rotation", 0) or 0)
+    return 0.0
 
 
 def decoder_name() -> str:
