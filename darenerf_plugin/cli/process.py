@@ -13,10 +13,10 @@ from typing import Annotated, Union
 import tyro
 
 from darenerf_plugin.cli.common import cli_errors
+from darenerf_plugin.process.inputs import IMAGE_SUFFIXES, MIN_IMAGES, check_images, image_files
 from darenerf_plugin.process.sfm import CameraModel, Matching
 
 PROG = "darenerf-process"
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
 @dataclasses.dataclass
@@ -43,6 +43,9 @@ class _Common:
     seed: int = 0
     """Seed of COLMAP's random sampling (RANSAC, view selection) so that a run can be repeated; -1 draws one from
     the clock (COLMAP's own default). Multi-threaded bundle adjustment can still differ in the last digits."""
+    verbose: bool = False
+    """Show COLMAP's own log (and its image decoders' messages) in the terminal; otherwise it goes to
+    colmap/sfm/colmap.log in the output folder."""
 
 
 @dataclasses.dataclass
@@ -83,9 +86,13 @@ def main(args: Images | Video) -> Path:
     else:
         if not args.data.is_dir():
             raise ProcessError(f"{args.data}: image folder is missing")
-        files = sorted(p for p in args.data.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        files = image_files(args.data)
         if not files:
             raise ProcessError(f"{args.data}: holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        if len(files) < MIN_IMAGES:
+            raise ProcessError(f"{args.data}: {len(files)} image(s); structure-from-motion needs at least "
+                               f"{MIN_IMAGES}")
+        check_images(files, args.threads)
     created = not out.exists()
     try:
         return _process(args, out)
@@ -111,12 +118,13 @@ def _process(args: Images | Video, out: Path) -> Path:
         files = extract_frames(args.data, raw, args.num_frames, args.skip_blurry)
         print(f"  {len(files)} frames of {args.data} -> {raw}")
     else:
-        for f in sorted(p for p in args.data.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+        for f in image_files(args.data):
             shutil.copyfile(f, raw / f.name)
     options = SfmOptions(camera_model=args.camera_model, matching=args.matching, min_registered=args.min_registered,
                          max_image_size=args.max_image_size, threads=args.threads, gpu=args.gpu,
-                         seed=args.seed)
-    result = reconstruct(raw, work / "sfm", options)
+                         seed=args.seed, verbose=args.verbose)
+    # errors name what the user gave (the folder or the video), not the work copy, which a failure removes
+    result = reconstruct(raw, work / "sfm", options, source=args.data)
     summary = write_dataset(result.model_dir, result.image_dir, out, args.num_downscales)
     summary.update(registered=result.registered, input_images=result.total, seconds=result.seconds,
                    total_seconds=time.perf_counter() - t0, camera_model=args.camera_model, matching=args.matching,

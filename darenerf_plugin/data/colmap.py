@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from darenerf_plugin.data.colmap_files import check_binary_model, diagnose_text_model
 from darenerf_plugin.data.poses import colmap_to_opengl_c2w
 from darenerf_plugin.errors import DataError
 
@@ -87,17 +88,23 @@ def read_colmap_model(model_dir: Path) -> ColmapModel:
     """Read ``model_dir`` (a ``sparse/N`` folder) with pycolmap and validate what we use.
 
     Raises:
-        DataError: missing files, unreadable files, unsupported camera models (naming the camera), empty models.
+        DataError: missing files, unreadable or damaged files (naming the file and the field or line), unsupported
+            camera models (naming the camera), empty models.
     """
     import pycolmap
 
     ext, files = model_files(model_dir)
+    if ext == "bin":  # before pycolmap, which trusts the files' counts and can allocate gigabytes on a damaged one
+        check_binary_model(model_dir)
     if hasattr(pycolmap, "logging"):
         pycolmap.logging.minloglevel = 2  # COLMAP logs every read at INFO level
     rec = pycolmap.Reconstruction()
     try:
         (rec.read_binary if ext == "bin" else rec.read_text)(str(model_dir))
     except Exception as exc:  # pycolmap raises ValueError / RuntimeError with COLMAP's check message
+        found = diagnose_text_model(files) if ext == "txt" else None
+        if found is not None:
+            raise found from None
         raise DataError(model_dir, f"{ext} model", f"pycolmap cannot read it: {exc}") from None
 
     names, ids, c2ws, intr, dist, models, unregistered = [], [], [], [], [], [], []

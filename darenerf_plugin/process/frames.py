@@ -18,7 +18,7 @@ from darenerf_plugin.utils.progress import Progress
 
 
 class ProcessError(UserError):
-    """A capture cannot be processed (unreadable video, too few frames or images, no reconstruction)."""
+    """A capture cannot be processed (unreadable video or image, too few frames or images, no reconstruction)."""
 
 
 def sharpness(img: np.ndarray) -> float:

@@ -3,17 +3,22 @@ undistortion where the camera model has distortion.
 
 Written against pycolmap >= 3.12 (tested with 4.2): ``extract_features`` / ``match_exhaustive`` /
 ``match_sequential`` / ``incremental_mapping`` / ``undistort_images``. All images share one camera (one device
-and zoom, as ns-process-data assumes by default). COLMAP logs at INFO level are silenced; each stage reports
-progress instead.
+and zoom, as ns-process-data assumes by default). Each stage reports progress; what COLMAP and its image decoders
+write to the terminal (their log, libpng's messages) goes to ``colmap.log`` in the work folder instead, unless
+``verbose`` asks for it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 import shutil
+import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Literal
+from typing import IO, Literal
 
 from darenerf_plugin.process.frames import ProcessError
 from darenerf_plugin.utils.progress import status
@@ -34,6 +39,7 @@ class SfmOptions:
     threads: int = -1
     gpu: bool = False
     seed: int = 0
+    verbose: bool = False
 
 
 @dataclasses.dataclass
@@ -48,28 +54,96 @@ class SfmResult:
     seconds: dict[str, float]
 
 
-def _quiet_colmap() -> None:
+@contextlib.contextmanager
+def _colmap_log_level(level: int) -> Iterator[None]:
+    """COLMAP's (process-wide) log level inside the block; 0 is INFO, 2 ERROR."""
     import pycolmap
 
-    if hasattr(pycolmap, "logging"):
-        pycolmap.logging.minloglevel = 2
+    if not hasattr(pycolmap, "logging"):
+        yield
+        return
+    old, pycolmap.logging.minloglevel = pycolmap.logging.minloglevel, level
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = old
 
 
-def reconstruct(images: Path, work: Path, options: SfmOptions) -> SfmResult:
-    """Run SfM on every image of ``images`` (work files under ``work``); the largest model is kept.
+def _terminal_stream(stream: IO[str], fd: int, copy: int) -> IO[str]:
+    """A text stream on ``copy`` (a duplicate of ``fd`` made before the redirection) when ``stream`` writes to
+    ``fd`` itself, so that our own lines still reach the terminal; any other stream (a test's capture) is kept."""
+    try:
+        own = stream.fileno() == fd
+    except (AttributeError, OSError, ValueError):
+        own = False
+    if not own:
+        return stream
+    return open(copy, "w", encoding=getattr(stream, "encoding", None), errors=getattr(stream, "errors", None),
+                buffering=1, closefd=False)
+
+
+def _flush_c_stdio() -> None:
+    """Native code's buffered stdout must land in the log before the terminal is given back."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+@contextlib.contextmanager
+def native_output_to(log: Path) -> Iterator[None]:
+    """Send what native code writes to file descriptors 1 and 2 (COLMAP's log, libpng's messages) to ``log``;
+    Python's ``sys.stdout`` / ``sys.stderr`` still reach the terminal."""
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    old = sys.stdout, sys.stderr
+    try:
+        with open(log, "ab") as f:
+            for fd in saved:
+                os.dup2(f.fileno(), fd)
+        sys.stdout = _terminal_stream(old[0], 1, saved[1])
+        sys.stderr = _terminal_stream(old[1], 2, saved[2])
+        yield
+    finally:
+        _flush_c_stdio()
+        for stream, original in zip((sys.stdout, sys.stderr), old):
+            stream.flush()
+            if stream is not original:
+                stream.close()
+        sys.stdout, sys.stderr = old
+        for fd, copy in saved.items():
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+def reconstruct(images: Path, work: Path, options: SfmOptions, source: Path | None = None) -> SfmResult:
+    """Run SfM on every image of ``images`` (work files under ``work``); the largest model is kept. Errors name
+    ``source`` (what the user gave; by default ``images``).
 
     Raises:
-        ProcessError: fewer than ``min_registered`` of the images registered (saying how many, and what to try).
+        ProcessError: too few images, or fewer than ``min_registered`` of them registered (saying how many, and
+            what to try).
     """
-    import pycolmap
-
-    _quiet_colmap()
+    label = source if source is not None else images
     names = sorted(p.name for p in images.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
     if len(names) < 3:
-        raise ProcessError(f"{images}: {len(names)} image(s); structure-from-motion needs at least 3")
+        raise ProcessError(f"{label}: {len(names)} image(s); structure-from-motion needs at least 3")
     if work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True)
+    # the whole log (INFO): it goes to a file, or to the terminal when asked for
+    native = contextlib.nullcontext() if options.verbose else native_output_to(work / "colmap.log")
+    with _colmap_log_level(0), native:
+        return _run(images, work, options, names, label)
+
+
+def _run(images: Path, work: Path, options: SfmOptions, names: list[str], label: Path) -> SfmResult:
+    """The four stages of :func:`reconstruct`."""
+    import pycolmap
+
     db = work / "database.db"
     device = pycolmap.Device.cuda if options.gpu else pycolmap.Device.cpu
     seconds: dict[str, float] = {}
@@ -123,9 +197,10 @@ def reconstruct(images: Path, work: Path, options: SfmOptions) -> SfmResult:
         parts = f" in {len(sizes)} separate models" if len(sizes) > 1 else ""
         hint = ("sequential" if options.matching == "exhaustive" else "exhaustive")
         raise ProcessError(
-            f"{images}: only {n_reg} of {len(names)} images registered{parts} (need "
+            f"{label}: only {n_reg} of {len(names)} images registered{parts} (need "
             f"{options.min_registered:.0%}); try: more overlap between views and sharper images (video: a larger "
-            f"--num-frames), --matching {hint}, --camera-model SIMPLE_RADIAL, or lower --min-registered")
+            f"--num-frames), --matching {hint}, --camera-model SIMPLE_RADIAL, or lower --min-registered "
+            f"(--verbose shows COLMAP's log)")
     model = models[best]
     model_dir = sparse / str(best)
     model.write(model_dir)

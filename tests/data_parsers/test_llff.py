@@ -363,7 +363,8 @@ def test_corrupt_model_file(scene):
     (scene["root"] / "sparse" / "0" / "cameras.bin").write_bytes(b"\x01\x02\x03")
     with pytest.raises(DataError) as exc:
         parse(scene["root"])
-    assert "sparse/0" in str(exc.value) and "pycolmap cannot read it" in str(exc.value)
+    assert_data_error(exc, "sparse/0/cameras.bin", "num_cameras")
+    assert "file of 3 bytes is too short" in str(exc.value)
 
 
 def test_model_image_missing_from_folder(scene):

@@ -1,0 +1,212 @@
+"""Damaged COLMAP model files: a count or length field that does not fit the binary file is refused before pycolmap
+reads it (pycolmap would allocate gigabytes for it), and a malformed line of a text model is named by file, line
+and column; each is one line naming the file and the field at the CLI, with exit status 2."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from darenerf_plugin.cli.train import entrypoint as train
+from darenerf_plugin.data.colmap import read_colmap_model
+from darenerf_plugin.data.colmap_files import camera_param_counts, check_binary_model
+from darenerf_plugin.errors import DataError
+
+from .conftest import MICRO, assert_one_line_error, tree
+
+pycolmap = pytest.importorskip("pycolmap")
+
+
+def _scene(root: Path, text: bool = False) -> Path:
+    """A 10-image LLFF folder with a COLMAP model (4.x layout: rigs and frames too) written by pycolmap."""
+    from tests.data_parsers.test_llff import make_rig, write_colmap, write_images
+
+    c2w, pts = make_rig()
+    names = [f"img{i:03d}.png" for i in range(len(c2w))]
+    write_images(root / "images", names)
+    write_colmap(root / "sparse" / "0", c2w, pts, names, text=text)
+    return root
+
+
+@pytest.fixture
+def model(tmp_path) -> Path:
+    return _scene(tmp_path / "scene") / "sparse" / "0"
+
+
+@pytest.fixture
+def text_model(tmp_path) -> Path:
+    return _scene(tmp_path / "scene", text=True) / "sparse" / "0"
+
+
+def _u64(path: Path, offset: int) -> int:
+    return struct.unpack_from("<Q", path.read_bytes(), offset)[0]
+
+
+def _poke(path: Path, offset: int, fmt: str, value: int) -> None:
+    data = bytearray(path.read_bytes())
+    struct.pack_into(fmt, data, offset, value)
+    path.write_bytes(bytes(data))
+
+
+def _error(model_dir: Path) -> str:
+    with pytest.raises(DataError) as exc:
+        read_colmap_model(model_dir)
+    return str(exc.value)
+
+
+# ------------------------------------------------------------------------------------------------ binary models
+def test_valid_binary_models_pass_the_walk(model):
+    check_binary_model(model)
+    # COLMAP ignores bytes after the last record; so does the walk
+    with open(model / "points3D.bin", "ab") as f:
+        f.write(b"\0" * 5)
+    assert len(read_colmap_model(model).names) == 10
+
+
+def test_shared_model_passes_the_walk(shared_data):
+    model = read_colmap_model(shared_data / "llff" / "shelf" / "sparse" / "0")
+    assert len(model.names) == 24 and len(model.points) > 1000
+
+
+def _walk_error(model_dir: Path) -> str:
+    """The walk alone, for damage that pycolmap itself would take minutes and gigabytes to refuse (so that a
+    regression fails here instead of exhausting the machine)."""
+    with pytest.raises(DataError) as exc:
+        check_binary_model(model_dir)
+    return str(exc.value)
+
+
+def test_garbage_point_count_is_named_with_the_bytes_it_needs(model):
+    path = model / "points3D.bin"
+    size = path.stat().st_size
+    _poke(path, 0, "<Q", 2**63 - 1)
+    assert _walk_error(model) == (f"{path} [num_points3D]: 9223372036854775807 points need at least "
+                                  f"{8 + (2**63 - 1) * 51} bytes, the file has {size}")
+
+
+def test_random_bytes_as_points_file(model):
+    """The study's case: 5000 random bytes as points3D.bin (pycolmap: 17 GB and 93 s, then std::bad_alloc)."""
+    rng = np.random.default_rng(0)
+    garbage = rng.integers(0, 256, 5000, dtype=np.uint8).tobytes()
+    (model / "points3D.bin").write_bytes(garbage)
+    count = struct.unpack_from("<Q", garbage)[0]
+    assert _walk_error(model) == (f"{model / 'points3D.bin'} [num_points3D]: {count} points need at least "
+                                  f"{8 + count * 51} bytes, the file has 5000")
+
+
+@pytest.mark.parametrize(("stem", "field", "noun", "min_record"), [
+    ("cameras", "num_cameras", "cameras", 24 + 8 * min(camera_param_counts().values())),
+    ("images", "num_images", "images", 64 + 1 + 8),
+    ("rigs", "num_rigs", "rigs", 8),
+    ("frames", "num_frames", "frames", 68),
+])
+def test_garbage_record_counts_of_every_file(model, stem, field, noun, min_record):
+    path = model / f"{stem}.bin"
+    size = path.stat().st_size
+    _poke(path, 0, "<Q", 10**6)
+    assert _error(model) == (f"{path} [{field}]: 1000000 {noun} need at least {8 + 10**6 * min_record} bytes, "
+                             f"the file has {size}")
+
+
+def test_garbage_track_length_of_a_later_point(model):
+    """The walk follows every record: the second point's track length is found after the first's track."""
+    path = model / "points3D.bin"
+    first = _u64(path, 8 + 43)
+    second = 8 + 51 + 8 * first
+    _poke(path, second + 43, "<Q", 10**6)
+    remain = path.stat().st_size - (second + 51)
+    assert _error(model) == (f"{path} [points3D[1].track_length]: 1000000 track elements need 8000000 bytes, "
+                             f"{remain} remain in the file")
+
+
+def test_garbage_2d_point_count_of_an_image(model):
+    path = model / "images.bin"
+    name_end = path.read_bytes().index(b"\0", 8 + 64)
+    _poke(path, name_end + 1, "<Q", 10**6)
+    remain = path.stat().st_size - (name_end + 9)
+    assert _error(model) == (f"{path} [images[0].num_points2D]: 1000000 2D points need 24000000 bytes, "
+                             f"{remain} remain in the file")
+
+
+def test_unknown_camera_model_id_and_a_truncated_file(model):
+    cameras = model / "cameras.bin"
+    _poke(cameras, 8 + 4, "<i", 99)
+    assert _error(model) == f"{cameras} [cameras[0].model_id]: unknown camera model id 99"
+    cameras.write_bytes(b"\x01\x02\x03")
+    assert _error(model) == f"{cameras} [num_cameras]: file of 3 bytes is too short for its 8-byte record count"
+
+
+def test_garbage_sensor_count_of_a_rig(model):
+    path = model / "rigs.bin"
+    _poke(path, 8 + 4, "<I", 2**32 - 1)
+    size = path.stat().st_size
+    assert _error(model) == (f"{path} [rigs[0].num_sensors]: {2**32 - 2} sensors need {(2**32 - 2) * 9} bytes, "
+                             f"{size - 24} remain in the file")
+
+
+def test_damaged_model_file_at_the_cli(model, tmp_path, cli):
+    path = model / "images.bin"
+    _poke(path, path.read_bytes().index(b"\0", 8 + 64) + 1, "<Q", 10**6)
+    out = tmp_path / "run"
+    code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", model.parents[1], "--output-dir", out, *MICRO])
+    assert_one_line_error(code, err, "darenerf-train", f"{path} [images[0].num_points2D]: 1000000 2D points need "
+                                                       "24000000 bytes")
+    assert tree(out) == []
+
+
+# ------------------------------------------------------------------------------------------------ text models
+def _line_of(path: Path, start: str) -> int:
+    """1-based number of the first line of ``path`` that starts with ``start``."""
+    return next(k + 1 for k, line in enumerate(path.read_text().split("\n")) if line.startswith(start))
+
+
+def _replace_line(path: Path, number: int, line: str) -> None:
+    lines = path.read_text().split("\n")
+    lines[number - 1] = line
+    path.write_text("\n".join(lines))
+
+
+def test_text_model_reads(text_model):
+    assert len(read_colmap_model(text_model).names) == 10
+
+
+@pytest.mark.parametrize(("stem", "find", "edit", "where", "problem"), [
+    ("cameras", "1 PINHOLE", lambda line: line.replace(" 16 ", " abc ", 1), "WIDTH", "'abc' is not an integer"),
+    ("cameras", "1 PINHOLE", lambda line: line + " 3.5", "PARAMS", "PINHOLE needs 4 parameters, the line has 5"),
+    ("cameras", "1 PINHOLE", lambda line: "1 PINHOLE", None, "2 values, expected at least 4 (CAMERA_ID MODEL WIDTH "
+                                                             "HEIGHT)"),
+    ("images", "3 ", lambda line: line.replace(" 1 img002.png", " 7 img002.png"), "CAMERA_ID",
+     "camera 7 is not in cameras.txt"),
+    ("images", "3 ", lambda line: line.split()[0] + " x " + " ".join(line.split()[2:]), "QW",
+     "'x' is not a decimal number"),
+    ("points3D", "1 ", lambda line: " ".join(line.split()[:2] + ["zz"] + line.split()[3:]), "Y",
+     "'zz' is not a decimal number"),
+])
+def test_malformed_text_line_is_named_by_file_line_and_column(text_model, stem, find, edit, where, problem):
+    path = text_model / f"{stem}.txt"
+    n = _line_of(path, find)
+    _replace_line(path, n, edit(path.read_text().split("\n")[n - 1]))
+    field = f"line {n}" + (f", {where}" if where else "")
+    assert _error(text_model) == f"{path} [{field}]: {problem}"
+
+
+def test_malformed_2d_points_line(text_model):
+    path = text_model / "images.txt"
+    n = _line_of(path, "2 ") + 1  # the 2D points line of image 2
+    _replace_line(path, n, "1.5 2.5")
+    assert _error(text_model) == f"{path} [line {n}, POINTS2D]: 2 values, not triples (X Y POINT3D_ID)"
+
+
+def test_malformed_text_line_at_the_cli(text_model, tmp_path, cli):
+    path = text_model / "points3D.txt"
+    n = _line_of(path, "1 ")
+    _replace_line(path, n, "1 0.5")
+    out = tmp_path / "run"
+    code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", text_model.parents[1], "--output-dir", out,
+                                                 *MICRO])
+    assert_one_line_error(code, err, "darenerf-train", f"{path} [line {n}]: 2 values, expected at least 8 "
+                                                       "(POINT3D_ID X Y Z R G B ERROR)")
+    assert tree(out) == []
