@@ -20,7 +20,7 @@ from darenerf_plugin.configs.base import builds
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
-from darenerf_plugin.data.validate import check_rigid, common_image_header, read_json_object
+from darenerf_plugin.data.validate import check_rigid, check_unique_images, common_image_header, read_json_object
 from darenerf_plugin.errors import DataError
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.data.frame_list import frame_entries
@@ -106,6 +106,7 @@ class BlenderDataParser(DataParser):
         if times and len(times) != len(entries):
             missing = next(i for i, f, _ in entries if "time" not in f)
             raise DataError(path, f"frames[{missing}].time", "missing while other frames have a time")
+        check_unique_images(files, [i for i, _, _ in entries], c2ws, path)
 
         w0, h0, channels = common_image_header(files, fields)
         f = self.config.downscale

@@ -37,7 +37,8 @@ from darenerf_plugin.data import orient
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
-from darenerf_plugin.data.validate import check_rigid, common_image_header
+from darenerf_plugin.data.ply import read_ply_points
+from darenerf_plugin.data.validate import check_rigid, check_unique_images, common_image_header
 from darenerf_plugin.data.validate import read_json_object as _load_json
 from darenerf_plugin.data_parsers.blender import _finite_number
 from darenerf_plugin.errors import DataError
@@ -94,6 +95,7 @@ class NerfstudioDataParserConfig(DataParserConfig):
 class _Frames:
     files: list[Path]
     fields: list[str]
+    frames: list[int]  # each camera's index in the file's frames list (the cameras are sorted by image path)
     masks: list[Path] | None
     c2w: np.ndarray  # (N, 3, 4) normalised
     intrinsics: np.ndarray  # (N, 6) fx fy cx cy w h at the loaded resolution
@@ -117,47 +119,6 @@ def _frame_value(meta: dict, frame: dict, key: str, path: Path, where: str, defa
     if default is not None:
         return default
     raise DataError(path, f"{where}.{key}", f"missing (needed at the top level or on every frame)")
-
-
-def _read_ply_points(path: Path, field: str) -> np.ndarray:
-    """x, y, z of an ASCII or binary little-endian PLY vertex list (what ns-process-data / darenerf-process write)."""
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(path, field, "file is missing") from None
-    end = raw.find(b"end_header")
-    if not raw.startswith(b"ply") or end < 0:
-        raise DataError(path, field, "not a PLY file")
-    header = raw[:end].decode("ascii", "replace").splitlines()
-    body = raw[raw.index(b"\n", end) + 1:]
-    fmt = next((ln.split()[1] for ln in header if ln.startswith("format")), "")
-    count, props, in_vertex = 0, [], False
-    types = {"float": "f4", "float32": "f4", "double": "f8", "float64": "f8", "uchar": "u1", "uint8": "u1",
-             "char": "i1", "int8": "i1", "short": "i2", "ushort": "u2", "int": "i4", "int32": "i4", "uint": "u4"}
-    for ln in header:
-        parts = ln.split()
-        if parts[:1] == ["element"]:
-            in_vertex = parts[1] == "vertex"
-            if in_vertex:
-                count = int(parts[2])
-        elif parts[:1] == ["property"] and in_vertex:
-            if parts[1] == "list" or parts[1] not in types:
-                raise DataError(path, field, f"unsupported vertex property {' '.join(parts[1:])}")
-            props.append((parts[2], types[parts[1]]))
-    names = [p[0] for p in props]
-    if not all(k in names for k in "xyz"):
-        raise DataError(path, field, "vertices have no x, y, z")
-    if fmt == "ascii":
-        rows = [ln.split() for ln in body.decode("ascii", "replace").splitlines()[:count]]
-        arr = np.array([[float(r[names.index(k)]) for k in "xyz"] for r in rows if len(r) >= len(names)])
-    elif fmt == "binary_little_endian":
-        dt = np.dtype([(n, "<" + t) for n, t in props])
-        rec = np.frombuffer(body[: count * dt.itemsize], dtype=dt)
-        arr = np.stack([rec[k].astype(np.float64) for k in "xyz"], -1)
-    else:
-        raise DataError(path, field, f"unsupported PLY format {fmt!r}")
-    arr = arr.reshape(-1, 3)
-    return arr[np.all(np.isfinite(arr), axis=1)]
 
 
 @builds(NerfstudioDataParserConfig)
@@ -254,9 +215,11 @@ class NerfstudioDataParser(DataParser):
                     raise DataError(path, f"{where}.mask_path", "not a string")
                 masks.append(confined_path(root, mrel, path, f"{where}.mask_path"))
 
+        frames = [i for _, i, _ in entries]
+        check_unique_images(files, frames, c2ws, path)
         # nerfstudio orders frames by image path (validation above ran in the file's order, for the messages)
         order = sorted(range(len(files)), key=lambda j: str(files[j]))
-        files, fields = [files[j] for j in order], [fields[j] for j in order]
+        files, fields, frames = [files[j] for j in order], [fields[j] for j in order], [frames[j] for j in order]
         masks = [masks[j] for j in order] if masks else masks
         c2ws, intr, dist = [c2ws[j] for j in order], [intr[j] for j in order], [dist[j] for j in order]
         times = [times[j] for j in order] if times else times
@@ -290,16 +253,21 @@ class NerfstudioDataParser(DataParser):
         c2w[:, :, 3] *= scale
         box, rule = self._box(transform, scale)
         distortion = np.array(dist, dtype=np.float64)
-        return _Frames(files=files, fields=fields, masks=masks or None, c2w=c2w, intrinsics=intrinsics,
-                       distortion=distortion if np.any(distortion != 0) or fisheye else None, fisheye=fisheye,
-                       times=np.array(times) if times else None, hw=hw, channels=channels, resize=resize, box=box,
-                       box_rule=rule, transform=transform, scale=scale)
+        return _Frames(files=files, fields=fields, frames=frames, masks=masks or None, c2w=c2w,
+                       intrinsics=intrinsics, distortion=distortion if np.any(distortion != 0) or fisheye else None,
+                       fisheye=fisheye, times=np.array(times) if times else None, hw=hw, channels=channels,
+                       resize=resize, box=box, box_rule=rule, transform=transform, scale=scale)
+
+    def _box_mode(self) -> str:
+        """The scene-box rule --dataparser.scene-box picks (auto: by what the file holds)."""
+        mode, meta = self.config.scene_box, self._meta
+        if mode != "auto":
+            return mode
+        return "aabb-scale" if "aabb_scale" in meta else "points" if "ply_file_path" in meta else "scene-scale"
 
     def _box(self, transform: np.ndarray, scale: float) -> tuple[np.ndarray, str]:
         """The scene box in the normalised world, and the rule that gave it."""
-        meta, path, mode = self._meta, self.transforms_path, self.config.scene_box
-        if mode == "auto":
-            mode = "aabb-scale" if "aabb_scale" in meta else "points" if "ply_file_path" in meta else "scene-scale"
+        meta, path, mode = self._meta, self.transforms_path, self._box_mode()
         to_world = lambda p: (p @ transform[:, :3].T + transform[:, 3]) * scale  # noqa: E731
         if mode == "aabb-scale":
             a = _finite_number(meta.get("aabb_scale", 1), path, "aabb_scale")
@@ -320,9 +288,9 @@ class NerfstudioDataParser(DataParser):
             if not isinstance(rel, str):
                 raise DataError(path, "ply_file_path", "missing (needed by --dataparser.scene-box points)")
             ply = confined_path(self.config.data, rel, path, "ply_file_path")
-            pts = _read_ply_points(ply, "ply_file_path")
+            pts = read_ply_points(ply, "ply_file_path")
             if len(pts) < 8:
-                raise DataError(ply, "vertex", f"{len(pts)} points are too few for a scene box")
+                raise DataError(ply, "element vertex", f"{len(pts)} points are too few for a scene box")
             lo, hi = self.config.points_percentiles
             w = to_world(pts)
             box = np.stack([np.percentile(w, lo, axis=0), np.percentile(w, hi, axis=0)])
@@ -344,17 +312,25 @@ class NerfstudioDataParser(DataParser):
         return t[:3]
 
     # --------------------------------------------------------------------------------------------- splits
+    def split_key(self, split: Split) -> str:
+        """The field a split is read from: its file list (``test_filenames`` ...) or ``train_split_fraction``."""
+        meta = self._meta
+        lists = [k for k in ("train_filenames", "val_filenames", "test_filenames") if k in meta]
+        if not lists:
+            return "train_split_fraction"
+        # nerfstudio trains on train and validates on val, and ns-eval / ns-render read test: our test split is
+        # the test list, falling back to val (and the other way round)
+        order = {"train": ["train"], "test": ["test", "val"], "val": ["val", "test"]}[split]
+        key = next((f"{k}_filenames" for k in order if f"{k}_filenames" in meta), None)
+        if key is None:
+            raise DataError(self.transforms_path, f"{split}_filenames", f"missing while {', '.join(lists)} is given")
+        return key
+
     def split_indices(self, split: Split) -> np.ndarray:
         f, meta, path = self._frames, self._meta, self.transforms_path
         n = len(f.files)
-        lists = [k for k in ("train_filenames", "val_filenames", "test_filenames") if k in meta]
-        if lists:
-            # nerfstudio trains on train and validates on val, and ns-eval / ns-render read test: our test split
-            # is the test list, falling back to val (and the other way round)
-            order = {"train": ["train"], "test": ["test", "val"], "val": ["val", "test"]}[split]
-            key = next((f"{k}_filenames" for k in order if f"{k}_filenames" in meta), None)
-            if key is None:
-                raise DataError(path, f"{split}_filenames", f"missing while {', '.join(lists)} is given")
+        key = self.split_key(split)
+        if key != "train_split_fraction":
             names = meta[key]
             if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
                 raise DataError(path, key, "must be a list of file names")
@@ -385,8 +361,12 @@ class NerfstudioDataParser(DataParser):
     def get_outputs(self, split: Split) -> DataparserOutputs:
         f = self._frames
         idx = self.split_indices(split)
-        if len(idx) == 0 and split == "train":
-            raise DataError(self.transforms_path, "frames", "no frame is left for training")
+        if len(idx) == 0:
+            key = self.split_key(split)
+            why = (f"is empty: the {split} split has no images" if key != "train_split_fraction" else
+                   f"{self.config.train_split_fraction:g} of {len(f.files)} frames leaves no image for the {split} "
+                   "split")
+            raise DataError(self.transforms_path, key, why)
         intr = torch.from_numpy(f.intrinsics[idx]).float()
         h, w = f.hw
         cameras = Cameras(
@@ -417,7 +397,23 @@ class NerfstudioDataParser(DataParser):
             split=split,
             masks=masks,
             metadata=meta,
+            source=self.transforms_path,
+            field_names=self._field_names(),
+            frame_index=[f.frames[i] for i in idx],
         )
+
+    def _field_names(self) -> dict[str, str]:
+        """Where transforms.json holds what DataparserOutputs checks: intrinsics at the top level or per frame."""
+        meta = self._meta
+
+        def per_frame(*keys: str) -> str:
+            name = "/".join(keys)
+            return name if all(k in meta for k in keys) else f"frames[{{i}}].{name}"
+
+        box = {"aabb-scale": "aabb_scale", "points": "ply_file_path", "scene-scale": "scene_scale"}
+        return {"c2w": "frames[{i}].transform_matrix", "focal": per_frame("fl_x", "fl_y"),
+                "principal_point": per_frame("cx", "cy"), "times": "frames[{i}].time", "near_far": "near/far",
+                "scene_box": box[self._box_mode()]}
 
 
 def _matrix(value: object, path: Path, field: str) -> np.ndarray:

@@ -395,4 +395,5 @@ def _subset(data: DataparserOutputs, fraction: float, seed: int) -> DataparserOu
         masks=None if data.masks is None else SubsetSource(data.masks, idx.numpy()),
         cameras=data.cameras[idx],
         image_names=[data.image_names[i] for i in idx.tolist()],
+        frame_index=None if data.frame_index is None else [data.frame_index[i] for i in idx.tolist()],
     )

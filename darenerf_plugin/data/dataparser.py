@@ -5,6 +5,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import math
+import warnings
 from pathlib import Path
 from typing import Literal
 
@@ -16,7 +17,7 @@ from darenerf_plugin.configs.base import InstantiateConfig
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.images import ImageSource
 from darenerf_plugin.data.scene import SceneInfo
-from darenerf_plugin.errors import DataError
+from darenerf_plugin.errors import DataError, RunWarning
 
 Split = Literal["train", "val", "test"]
 
@@ -44,6 +45,9 @@ class DataparserOutputs:
         source: the file this split was read from (named in the errors of :meth:`check`; default: the images').
         field_names: how the format names the checked quantities in its files, for error messages: keys "c2w",
             "focal", "principal_point", "times", "near_far", "scene_box"; values may hold ``{i}`` (the camera).
+        frame_index: for each camera, the index ``{i}`` stands for in ``field_names`` (where the format's file
+            lists its cameras in another order than the split's, e.g. nerfstudio's sorted frames; default: the
+            camera's position in the split).
 
     Every split is checked when it is built (:meth:`check`): geometry that can only produce NaN or infinite rays
     (a non-finite pose or focal length, float32 overflow, an infinite scene box, near >= far) is refused there, for
@@ -66,12 +70,15 @@ class DataparserOutputs:
     metadata: dict = dataclasses.field(default_factory=dict)
     source: Path | None = None
     field_names: dict[str, str] = dataclasses.field(default_factory=dict)
+    frame_index: list[int] | None = None
 
     def __post_init__(self) -> None:
         if len(self.images) != len(self.cameras) or len(self.image_names) != len(self.cameras):
             raise ValueError(
                 f"{len(self.images)} images, {len(self.cameras)} cameras, {len(self.image_names)} names: must match"
             )
+        if self.frame_index is not None and len(self.frame_index) != len(self.cameras):
+            raise ValueError(f"{len(self.frame_index)} frame indices for {len(self.cameras)} cameras: must match")
         if self.masks is not None and (len(self.masks) != len(self.images) or self.masks.hw != self.images.hw):
             raise ValueError(f"{len(self.masks)} masks of {self.masks.hw} for {len(self.images)} images of "
                              f"{self.images.hw}: must match")
@@ -85,7 +92,9 @@ class DataparserOutputs:
                    "near_far": "near/far", "scene_box": "scene box"}[key]
         name = self.field_names.get(key, default)
         src = self.source or (Path(self.image_names[i]) if i is not None else Path(self.split))
-        return src, name.format(i=i) if i is not None else name.replace("{i}", "*")
+        if i is None:
+            return src, name.replace("{i}", "*")
+        return src, name.format(i=i if self.frame_index is None else self.frame_index[i])
 
     def check(self) -> None:
         """Refuse geometry that can only produce NaN or infinite rays (see the class docstring)."""
@@ -154,6 +163,20 @@ def check_splits(train: DataparserOutputs, other: DataparserOutputs) -> None:
         raise DataError(other.source or Path(other.split), "images",
                         f"the {other.split} images have {other.images.channels} channels but the {train.split} "
                         f"images have {train.images.channels}")
+    if same_image_files(train, other):
+        # a warning, not an error: some datasets evaluate on their training views on purpose
+        named = f" ({train.source.name})" if train.source is not None else ""
+        warnings.warn(f"{other.source or other.split}: the {other.split} split holds the same {len(other.images)} "
+                      f"images as the training split{named}: its scores measure the fit of the training "
+                      "views, not novel views", RunWarning, stacklevel=2)
+
+
+def same_image_files(a: DataparserOutputs, b: DataparserOutputs) -> bool:
+    """Both splits are read from the same set of image files (formats whose images are not files: False)."""
+    files_a, files_b = getattr(a.images, "paths", None), getattr(b.images, "paths", None)
+    if files_a is None or files_b is None:
+        return False
+    return sorted(map(str, files_a)) == sorted(map(str, files_b))
 
 
 class DataParser(abc.ABC):

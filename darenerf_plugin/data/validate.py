@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -70,3 +71,36 @@ def read_json_object(path: Path) -> dict:
     if not isinstance(meta, dict):
         raise DataError(path, None, "top level must be a JSON object")
     return meta
+
+
+def first_repeat(keys: list) -> tuple[int, int] | None:
+    """The positions (earlier, later) of the first key that occurs twice in ``keys``, or None."""
+    seen: dict = {}
+    for j, key in enumerate(keys):
+        if key in seen:
+            return seen[key], j
+        seen[key] = j
+    return None
+
+
+def check_unique_images(files: list[Path], frames: list[int], poses: list[np.ndarray], path: Path) -> None:
+    """Refuse two frames of one transforms JSON that name the same image file.
+
+    Args:
+        files: each frame's image file, resolved (so ``./train/r_0`` and ``train/r_0.png`` are one file).
+        frames: each frame's index in the JSON's ``frames`` list.
+        poses: each frame's camera-to-world matrix.
+        path: the JSON file.
+
+    With two poses the frames contradict each other (one image cannot be seen from two cameras); with one they
+    train that view twice as often as the others: either way a copy-paste slip in the file.
+    """
+    repeat = first_repeat(files)
+    if repeat is None:
+        return
+    a, b = repeat
+    how = ("with another transform_matrix: one image cannot have two camera poses"
+           if not np.allclose(poses[a], poses[b], atol=1e-6) else "again (each image is listed once)")
+    shown = os.path.relpath(files[a], Path(path).resolve().parent)
+    raise DataError(path, f"frames[{frames[b]}].file_path",
+                    f"names the same image as frames[{frames[a]}] ({shown}) {how}")
