@@ -12,7 +12,7 @@ the viewer's ``render_panel.py`` writes it)::
      "keyframes": [...], ...}
 
 As ns-render: fx = fy = (H / 2) / tan(fov / 2), principal point at the image centre, frame rate = entries /
-seconds, ``render_time`` used only when every entry has one.
+seconds; ``render_time`` on every entry or on none.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ import numpy as np
 
 from darenerf_plugin.data import poses as P
 from darenerf_plugin.data.orient import focus_of_attention, vertical_up
+from darenerf_plugin.data.validate import check_rigid
 from darenerf_plugin.errors import DataError
 
 
@@ -100,13 +101,10 @@ def read_camera_path(path: Path) -> CameraPath:
         if m.size != 16:
             raise DataError(path, f"{where}.camera_to_world", f"expected 16 numbers (row-major 4x4), got {m.size}")
         m = m.reshape(4, 4)
-        if not np.all(np.isfinite(m)):
-            raise DataError(path, f"{where}.camera_to_world", "holds NaN or infinity")
-        r = m[:3, :3]
-        s = np.cbrt(np.linalg.det(r))
-        if not s > 0 or np.abs(r.T @ r / s**2 - np.eye(3)).max() > 1e-3:
-            raise DataError(path, f"{where}.camera_to_world", "rotation part is not a rotation")
-        c2w.append(np.concatenate([r / s, m[:3, 3:]], axis=1))  # a uniformly scaled rotation is normalised
+        # a rigid motion, as every dataparser requires of its poses: a scale, shear or projective last row would
+        # silently bend the rays
+        check_rigid(m, path, f"{where}.camera_to_world")
+        c2w.append(m[:3, :4])
         f = _number(e.get("fov"), path, f"{where}.fov")
         if not f < 180:
             raise DataError(path, f"{where}.fov", f"must be below 180 degrees, got {f}")
@@ -117,6 +115,7 @@ def read_camera_path(path: Path) -> CameraPath:
                 raise DataError(path, f"{where}.render_time", f"must be in [0, 1], got {t}")
             times.append(t)
     n = len(entries)
+    _check_all_or_none(entries, "render_time", path)
     focal = (h / 2) / np.tan(np.radians(np.array(fov)) / 2)
     fps = None
     if "seconds" in meta:
@@ -127,7 +126,17 @@ def read_camera_path(path: Path) -> CameraPath:
     if "crop" in meta and meta["crop"]:
         notes.append("the path's crop box is ignored")
     return CameraPath(c2w=np.stack(c2w), fx=focal, fy=focal.copy(), cx=np.full(n, w / 2), cy=np.full(n, h / 2),
-                      width=w, height=h, times=np.array(times) if len(times) == n else None, fps=fps, notes=notes)
+                      width=w, height=h, times=np.array(times) if times else None, fps=fps, notes=notes)
+
+
+def _check_all_or_none(entries: list[dict], key: str, path: Path) -> None:
+    """``key`` on every camera-path entry or on none: a path timed at some cameras only says nothing of the others'
+    times, and replacing its times by a sweep would render another path than the one saved."""
+    has = [key in e for e in entries]
+    if any(has) and not all(has):
+        i, j = has.index(False), has.index(True)
+        raise DataError(path, f"camera_path[{i}].{key}", f"missing while camera_path[{j}] has one: give every "
+                                                         f"camera a {key}, or none")
 
 
 def write_camera_path(path: CameraPath, file: Path, seconds: float | None = None) -> None:

@@ -171,26 +171,28 @@ def newest_readable(run: Path, map_location: str | torch.device = "cpu",
     would be pruned in its favour.
 
     Raises:
-        CheckpointError: checkpoints exist but none is readable (the newest one's problem is named).
+        CheckpointError: checkpoints exist but none is readable (the oldest one's problem is named, and that no
+            other checkpoint is left; the newer ones were each warned of).
     """
     found = list_checkpoints(run)
-    first_error: CheckpointError | None = None
-    for path in reversed(found):
+    for k, path in enumerate(reversed(found)):
         try:
             data = load_checkpoint(path, map_location=map_location)
         except CheckpointError as exc:
-            first_error = first_error or exc
             note = ""
             if set_aside:
                 aside = path.with_name(path.name + ".corrupt")
                 os.replace(path, aside)
                 note = f"; moved aside to {aside.name}"
-            warnings.warn(f"{exc}{note}; falling back to the previous checkpoint", RunWarning)
-            continue
+            older = len(found) - 1 - k
+            if older:
+                warnings.warn(f"{exc}{note}; falling back to the previous checkpoint", RunWarning)
+                continue
+            # the oldest one: nothing is left to fall back to, which the error says (the newer ones were warned of)
+            left = (f"there is no other checkpoint in {checkpoint_dir(run)} to fall back to" if len(found) == 1 else
+                    f"no readable checkpoint is left in {checkpoint_dir(run)} (none of its {len(found)} reads)")
+            raise CheckpointError(exc.path, exc.field, f"{exc.problem}{note}; {left}") from None
         return path, data
-    if first_error is not None:
-        raise CheckpointError(first_error.path, first_error.field,
-                              f"{first_error.problem}; no readable checkpoint is left in {checkpoint_dir(run)}")
     return None
 
 

@@ -4,18 +4,51 @@ mp4, with the outputs asked for (rgb, depth, accumulation; see :mod:`darenerf_pl
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from darenerf_plugin.data.cameras import Cameras
+from darenerf_plugin.data.image_files import MAX_PIXELS
 from darenerf_plugin.engine import outputs as O
 from darenerf_plugin.engine.camera_paths import CameraPath
 from darenerf_plugin.engine.evaluate import evaluate_images
 from darenerf_plugin.engine.loading import LoadedRun
+from darenerf_plugin.utils.diskspace import human
 from darenerf_plugin.utils.io import atomic_write
 from darenerf_plugin.utils.progress import track
+
+RENDER_BYTES_PER_PIXEL = 600
+"""Host memory a rendered frame takes per pixel, beyond the ray chunks' fixed working set: every ray of the frame
+is made at once (each with its camera's pose and intrinsics, pixel indices, origin, direction and their
+temporaries), and its outputs are gathered and converted to images. Measured: 560 bytes per pixel between
+700x700 and 1000x1000 orbit frames of a TensoRF run on CPU."""
+
+
+def physical_memory() -> int | None:
+    """Bytes of memory the machine has (None where the system does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def render_size_problem(width: int, height: int, memory: int | None) -> str | None:
+    """Why frames of ``width`` x ``height`` cannot be rendered (None: they can), judged before anything is
+    allocated: an allocation of many GB fails with a traceback after the earlier frames are written, or grows
+    until the machine runs out of memory."""
+    if width < 1 or height < 1:
+        return f"the render size must be positive, got {width}x{height}"
+    pixels = width * height
+    if pixels > MAX_PIXELS:  # the largest image darenerf reads: no frame larger than that is ever meant
+        return f"{width}x{height} is {pixels} pixels per frame, over the {MAX_PIXELS} a frame may have"
+    need = pixels * RENDER_BYTES_PER_PIXEL
+    if memory is not None and need > 0.8 * memory:
+        return (f"{width}x{height} frames need about {human(need)} of memory each but the machine has "
+                f"{human(memory)}")
+    return None
 
 
 def to_uint8(img: torch.Tensor) -> np.ndarray:
