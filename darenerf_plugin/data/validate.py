@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from darenerf_plugin.errors import DataError
+from darenerf_plugin.errors import DataError, RunWarning
 
 
 def check_rigid(m: np.ndarray, path: Path, field: str, tol: float = 1e-3) -> None:
@@ -73,18 +74,21 @@ def read_json_object(path: Path) -> dict:
     return meta
 
 
-def first_repeat(keys: list) -> tuple[int, int] | None:
-    """The positions (earlier, later) of the first key that occurs twice in ``keys``, or None."""
+def repeats(keys: list) -> list[tuple[int, int]]:
+    """(first position, later position) of every key that occurs again in ``keys``, in order."""
     seen: dict = {}
+    out = []
     for j, key in enumerate(keys):
         if key in seen:
-            return seen[key], j
-        seen[key] = j
-    return None
+            out.append((seen[key], j))
+        else:
+            seen[key] = j
+    return out
 
 
 def check_unique_images(files: list[Path], frames: list[int], poses: list[np.ndarray], path: Path) -> None:
-    """Refuse two frames of one transforms JSON that name the same image file.
+    """Refuse two frames of one transforms JSON that name the same image file with two poses; warn of repeats
+    with one pose.
 
     Args:
         files: each frame's image file, resolved (so ``./train/r_0`` and ``train/r_0.png`` are one file).
@@ -92,15 +96,20 @@ def check_unique_images(files: list[Path], frames: list[int], poses: list[np.nda
         poses: each frame's camera-to-world matrix.
         path: the JSON file.
 
-    With two poses the frames contradict each other (one image cannot be seen from two cameras); with one they
-    train that view twice as often as the others: either way a copy-paste slip in the file.
+    With two poses the frames contradict each other (one image cannot be seen from two cameras). With one they
+    only train that view more often than the others: a warning, and the frames are kept as the file lists them.
     """
-    repeat = first_repeat(files)
-    if repeat is None:
-        return
-    a, b = repeat
-    how = ("with another transform_matrix: one image cannot have two camera poses"
-           if not np.allclose(poses[a], poses[b], atol=1e-6) else "again (each image is listed once)")
-    shown = os.path.relpath(files[a], Path(path).resolve().parent)
-    raise DataError(path, f"frames[{frames[b]}].file_path",
-                    f"names the same image as frames[{frames[a]}] ({shown}) {how}")
+    same = []
+    for a, b in repeats(files):
+        shown = os.path.relpath(files[a], Path(path).resolve().parent)
+        if not np.allclose(poses[a], poses[b], atol=1e-6):
+            raise DataError(path, f"frames[{frames[b]}].file_path",
+                            f"names the same image as frames[{frames[a]}] ({shown}) with another transform_matrix: "
+                            "one image cannot have two camera poses")
+        same.append((a, b, shown))
+    if same:
+        a, b, shown = same[0]
+        more = f" (and {len(same) - 1} more repeats)" if len(same) > 1 else ""
+        warnings.warn(f"{path} [frames[{frames[b]}].file_path]: names the same image as frames[{frames[a]}] "
+                      f"({shown}) with the same pose{more}: that view trains more often than the others",
+                      RunWarning, stacklevel=2)

@@ -1,5 +1,5 @@
-"""One image listed twice in one split (Blender / D-NeRF JSON, nerfstudio transforms.json) is refused with one line
-naming the JSON file, frames[i].file_path and both indices; a test split that is the training split is a warning
+"""One image listed twice in one split with two poses (Blender / D-NeRF JSON, nerfstudio transforms.json) is refused
+with one line naming the JSON file, frames[i].file_path and both indices, with one pose it is a warning; a test split that is the training split is a warning
 (some datasets evaluate on their training views on purpose), not an error."""
 
 import json
@@ -41,14 +41,16 @@ def test_blender_and_dnerf_frames_naming_one_image_are_refused(scene_kind, reque
     assert tree(out) == []
 
 
-def test_an_image_listed_twice_with_one_pose_is_refused_too(static_scene):
+def test_an_image_listed_twice_with_one_pose_is_a_warning_and_kept(static_scene):
     # "./train/r_1" and "train/r_1.png" are one file
     _edit(static_scene / "transforms_test.json",
           lambda m: (_same_file(m, 1, 0, other_pose=False), m["frames"][0].update(file_path="test/r_1.png")))
-    with pytest.raises(DataError) as err:
-        BlenderDataParserConfig(data=static_scene).setup().get_outputs("test")
-    assert str(err.value) == (f"{static_scene / 'transforms_test.json'} [frames[1].file_path]: names the same image "
-                              "as frames[0] (test/r_1.png) again (each image is listed once)")
+    with pytest.warns(RunWarning) as caught:
+        out = BlenderDataParserConfig(data=static_scene).setup().get_outputs("test")
+    lines = [str(w.message) for w in caught if "same image" in str(w.message)]
+    assert lines == [f"{static_scene / 'transforms_test.json'} [frames[1].file_path]: names the same image as "
+                     "frames[0] (test/r_1.png) with the same pose: that view trains more often than the others"]
+    assert sum(n.startswith("r_1") for n in out.image_names) == 2, out.image_names  # kept as the file lists them
 
 
 def test_nerfstudio_frames_naming_one_image_are_refused(static_scene, tmp_path, nerfstudio_form):
