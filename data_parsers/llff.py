@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from pathlib import Path
 from typing import Literal
 
@@ -36,7 +37,7 @@ from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.images import ImageFileSource
 from darenerf_plugin.data.validate import common_image_header, image_header
-from darenerf_plugin.errors import DataError
+from darenerf_plugin.errors import DataError, RunWarning
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.utils.io import confined_path, list_confined
 
@@ -142,14 +143,15 @@ class LLFFDataParser(DataParser):
             raise DataError(c.data, "ndc_box_min/ndc_box_max", "min must be below max on every axis")
 
     # --------------------------------------------------------------------------------------------- folders
-    def _image_folder(self) -> tuple[Path, int]:
-        """The folder to read and the area factor still to apply on load."""
+    def _image_folder(self) -> tuple[Path, int, int]:
+        """The folder to read, the area factor still to apply on load, and the factor by which the folder's images
+        are smaller than the ones the cameras were computed on (N for LLFF's ``images_N/``, 1 for ``images/``)."""
         root, n = self.config.data, self.config.downscale
         if n == 0:
             n = self._auto_factor()
         if n > 1 and self.config.use_downscaled_folder and (root / f"images_{n}").is_dir():
-            return root / f"images_{n}", 1
-        return root / "images", n
+            return root / f"images_{n}", 1, n
+        return root / "images", n, 1
 
     def _auto_factor(self) -> int:
         """The protocol factor for ``downscale = 0`` (see the field), from the first image's header."""
@@ -171,7 +173,7 @@ class LLFFDataParser(DataParser):
     # --------------------------------------------------------------------------------------------- parsing
     @functools.cached_property
     def _scene(self) -> _Scene:
-        folder, resize = self._image_folder()
+        folder, resize, folder_factor = self._image_folder()
         source = self._source()
         if source == "colmap":
             files, c2w, intr, dist, bounds, meta = self._from_colmap(folder)
@@ -189,6 +191,7 @@ class LLFFDataParser(DataParser):
             i = int(np.argmax(np.abs(sx / sy - 1)))
             raise DataError(files[i], fields[i], f"image aspect {w0}x{h0} does not match its camera "
                                                  f"({intr[i, 4]:.0f}x{intr[i, 5]:.0f})")
+        _warn_unexpected_scale(files, fields, w0 / intr[:, 4], folder_factor, intr, folder.name)
         intrinsics = np.stack([intr[:, 0] * sx, intr[:, 1] * sy, intr[:, 2] * sx, intr[:, 3] * sy], -1)
         c2w_n, bounds_n, norm = P.normalize_forward_facing(c2w, bounds, self.config.bd_factor, self.config.recenter)
         meta.update(pose_source=source, image_folder=str(folder), resize_on_load=resize,
@@ -326,3 +329,19 @@ llff_dataparser = DataParserSpecification(
     detect=detect,
     priority=20,
 )
+
+
+def _warn_unexpected_scale(files: list[Path], fields: list[str], scale: np.ndarray, folder_factor: int,
+                           intr: np.ndarray, folder: str) -> None:
+    """Warn (once) when an image is not the size its camera expects in its folder: the intrinsics are then scaled
+    to the image, which is right for a copy resized by hand and wrong for a camera written for other images, and
+    only the user knows which."""
+    off = np.abs(scale * folder_factor - 1) > 0.02
+    if not np.any(off):
+        return
+    i = int(np.flatnonzero(off)[0])
+    w, h = intr[i, 4], intr[i, 5]
+    expect = f"{w / folder_factor:.0f}x{h / folder_factor:.0f}"
+    warnings.warn(f"{files[i]} [{fields[i]}]: {sum(off)} image(s) of another size than their camera expects in "
+                  f"{folder}/ (camera {w:.0f}x{h:.0f}, so {expect} here); their intrinsics are scaled by "
+                  f"{scale[i]:.3g} to the images", RunWarning, stacklevel=3)

@@ -12,7 +12,7 @@ import torch
 
 from darenerf_plugin.data import poses as P
 from darenerf_plugin.data_parsers.llff import LLFFDataParserConfig, detect
-from darenerf_plugin.errors import DataError
+from darenerf_plugin.errors import DataError, RunWarning
 from darenerf_plugin.kernels.rays import ndc_rays, pixel_rays
 
 pycolmap = pytest.importorskip("pycolmap")
@@ -540,3 +540,24 @@ def test_auto_downscale_reaches_the_protocol_width(tmp_path, monkeypatch):
     parser._auto_factor()
     assert parser.resolution_note == ("downscale auto: 8 (4032x3024 -> 504x378, the LLFF protocol's ~504-pixel "
                                       "width)")
+
+
+def test_images_of_another_size_than_their_camera_expects_are_scaled_with_a_warning(scene):
+    """images/ holds the size the cameras were computed on (images_N/ that size / N): an image at another size is
+    still used (a copy resized by hand), its intrinsics scaled to it, with a one-line warning naming it."""
+    import warnings
+
+    root = scene["root"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RunWarning)  # the matching sizes of the fixture warn of nothing
+        parse(root, pose_source="colmap")
+        write_images(root / "images_2", scene["names"], size=(8, 6), seed=5)
+        parse(root, downscale=2, pose_source="colmap")
+    write_images(root / "images", scene["names"], size=(32, 24), seed=5)  # twice the cameras' 16 x 12
+    with pytest.warns(RunWarning) as caught:
+        out = parse(root, pose_source="colmap", downscale=1)
+    lines = [str(w.message) for w in caught if "another size" in str(w.message)]
+    assert lines == [f"{root / 'images' / 'img000.png'} [images/img000.png]: 10 image(s) of another size than "
+                     "their camera expects in images/ (camera 16x12, so 16x12 here); their intrinsics are scaled by "
+                     "2 to the images"]
+    torch.testing.assert_close(out.cameras.fx, torch.full((8,), 28.0))
