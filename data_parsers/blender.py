@@ -85,7 +85,8 @@ class BlenderDataParser(DataParser):
                 rel = rel + ".png"
             file = confined_path(root, rel, path, f"{where}.file_path")
             if not file.is_file():
-                raise DataError(file, f"{path.name} {where}.file_path", "image file is missing")
+                why = "is a directory, not an image file" if file.is_dir() else "image file is missing"
+                raise DataError(file, f"{path.name} {where}.file_path", why)
             mat = frame.get("transform_matrix")
             try:
                 m = np.asarray(mat, dtype=np.float64)

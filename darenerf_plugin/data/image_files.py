@@ -94,6 +94,8 @@ def _open(path: Path, field: str):
             return Image.open(path)
     except FileNotFoundError:
         raise DataError(path, field, "image file is missing") from None
+    except IsADirectoryError:
+        raise DataError(path, field, "is a directory, not an image file") from None
     except Image.DecompressionBombError as exc:
         raise DataError(path, field, f"refused before decoding: {exc}") from None
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:

@@ -37,3 +37,17 @@ def test_damaged_pixel_data_is_a_one_line_error_naming_the_file(tmp_path):
     with pytest.raises(DataError, match=r"bad\.png.*frames\[3\].*cannot decode image") as info:
         read_image(path, "frames[3]")
     assert "\n" not in str(info.value)
+
+
+def test_a_directory_in_place_of_an_image_is_named_as_one(tmp_path, static_scene):
+    (tmp_path / "dir.png").mkdir()
+    with pytest.raises(DataError, match=r"dir\.png \[frames\[0\]\]: is a directory, not an image file"):
+        read_image(tmp_path / "dir.png", "frames[0]")
+    from darenerf_plugin.data_parsers.blender import BlenderDataParserConfig
+
+    image = static_scene / "train" / "r_1.png"
+    image.unlink()
+    image.mkdir()
+    with pytest.raises(DataError, match=r"r_1\.png \[transforms_train\.json frames\[1\]\.file_path\]: is a "
+                                        r"directory, not an image file"):
+        BlenderDataParserConfig(data=static_scene).setup().get_outputs("train")
