@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import warnings
 from pathlib import Path
 from typing import Literal
 
@@ -41,7 +42,7 @@ from darenerf_plugin.data.ply import read_ply_points
 from darenerf_plugin.data.validate import check_rigid, check_unique_images, common_image_header
 from darenerf_plugin.data.validate import read_json_object as _load_json
 from darenerf_plugin.data_parsers.blender import _finite_number
-from darenerf_plugin.errors import DataError
+from darenerf_plugin.errors import DataError, RunWarning
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.data.frame_list import frame_entries
 from darenerf_plugin.utils.io import confined_path
@@ -249,6 +250,8 @@ class NerfstudioDataParser(DataParser):
         raw = np.stack(c2ws)
         c2w, transform = orient.orient_and_centre(raw, self.config.orientation_method, self.config.center_method)
         scale = orient.auto_scale(c2w) if self.config.auto_scale_poses else 1.0
+        if self.config.auto_scale_poses:
+            _warn_outlier_camera(c2w, fields, path, scale)
         scale *= self.config.scale_factor
         c2w[:, :, 3] *= scale
         box, rule = self._box(transform, scale)
@@ -444,3 +447,23 @@ nerfstudio_dataparser = DataParserSpecification(
     detect=detect,
     priority=15,  # after LLFF: a darenerf-process folder holds both forms, LLFF's gives NDC rays
 )
+
+
+OUTLIER_RATIO = 10.0
+"""A camera this many times farther from the centre than the median camera is worth a warning under auto scale."""
+
+
+def _warn_outlier_camera(c2w: np.ndarray, fields: list[str], path: Path, scale: float) -> None:
+    """nerfstudio's auto scale fits the farthest camera into [-1, 1]^3: one wrong pose far away crowds every other
+    camera (and the scene) into a corner of the grid, silently. Warn, naming the frame, as nerfstudio does not.
+    Distances are taken from the cameras' median position, which one outlier does not move."""
+    pos = c2w[:, :3, 3]
+    dist = np.linalg.norm(pos - np.median(pos, axis=0), axis=1)
+    median = float(np.median(dist))
+    far = int(np.argmax(dist))
+    if len(dist) < 3 or median <= 0 or dist[far] <= OUTLIER_RATIO * median:
+        return
+    warnings.warn(f"{path} [{fields[far].split(' ', 1)[-1]}.transform_matrix]: this camera is "
+                  f"{dist[far] / median:.0f}x farther from the cameras' median position than the median camera; the "
+                  f"auto scale fits the cameras to it, so the others lie within about {median * scale:.2g} of each "
+                  "other in the [-1, 1] box (a wrong pose?)", RunWarning, stacklevel=3)

@@ -130,3 +130,26 @@ def test_geometry_errors_name_transforms_json_and_the_frame_of_the_file(ns_twelv
     with pytest.raises(DataError) as err:
         config.setup().get_outputs("train")
     assert str(err.value).startswith(f"{ns_twelve / 'transforms.json'} [{field}]: "), err.value
+
+
+def test_one_far_camera_under_auto_scale_is_a_warning_naming_its_frame(static_scene, tmp_path, nerfstudio_form):
+    """nerfstudio's auto scale fits the farthest camera into [-1, 1]^3: a pose 100x too far crowds the others into
+    the centre. The scene still loads (as in nerfstudio), with one line naming the frame."""
+    import warnings
+
+    from darenerf_plugin.errors import RunWarning
+
+    ns = nerfstudio_form(static_scene, tmp_path / "ns")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RunWarning)  # the ring of cameras as written: no warning
+        NerfstudioDataParserConfig(data=ns).setup().get_outputs("train")
+    meta = json.loads((ns / "transforms.json").read_text())
+    m = np.array(meta["frames"][2]["transform_matrix"], dtype=float)
+    m[:3, 3] *= 100.0
+    meta["frames"][2]["transform_matrix"] = m.tolist()
+    (ns / "transforms.json").write_text(json.dumps(meta))
+    with pytest.warns(RunWarning) as caught:
+        NerfstudioDataParserConfig(data=ns).setup().get_outputs("train")
+    lines = [str(w.message) for w in caught if "farther from the cameras" in str(w.message)]
+    assert len(lines) == 1 and lines[0].startswith(f"{ns / 'transforms.json'} [frames[2].transform_matrix]: this "
+                                                   "camera is "), lines
