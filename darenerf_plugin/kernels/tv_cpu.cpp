@@ -4,10 +4,11 @@
 // times as many values (the level-1 lowpass at full size and 12 subband maps at half size per channel). Its
 // PyTorch twin (kernels/regularizers.py) makes about ten passes for value and gradient (two differences, their
 // squares and sums, then the same in reverse): on one thread at the quick video preset's final grid the twin's
-// coefficient TV took 137 ms a step, this kernel 23 ms (benchmarks/bench_tv.py; BENCHMARKS.md, "Video rigs: TV on
-// the coefficient maps"). Here each row is read once and its gradient written once, in the forward, already
-// scaled by the loss weight; the backward hands the saved gradient on as it is (it scales it only when the loss
-// above is scaled again, e.g. by a chunk's share). tests/kernels/test_tv_native.py compares it with the twin.
+// coefficient TV took 137 ms a step, this kernel 23 ms, and 17 ms since the loss weight is applied here
+// (benchmarks/bench_tv.py; BENCHMARKS.md, "Video rigs: TV on the coefficient maps", "Video rigs at equal time").
+// Each row is read once and its gradient written once, in the forward, already scaled by the loss weight; the
+// backward hands the saved gradient on as it is (it scales it only when the loss above is scaled again, e.g. by a
+// chunk's share). tests/kernels/test_tv_native.py compares it with the twin.
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 #include <algorithm>
