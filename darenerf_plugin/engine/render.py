@@ -23,8 +23,11 @@ from darenerf_plugin.utils.progress import track
 RENDER_BYTES_PER_PIXEL = 600
 """Host memory a rendered frame takes per pixel, beyond the ray chunks' fixed working set: every ray of the frame
 is made at once (each with its camera's pose and intrinsics, pixel indices, origin, direction and their
-temporaries), and its outputs are gathered and converted to images. Measured: 560 bytes per pixel between
-700x700 and 1000x1000 orbit frames of a TensoRF run on CPU."""
+temporaries), and its outputs are gathered and converted to images. A lower bound, not a budget: the rays and the
+render alone took 140-320 bytes per pixel (700x700 and 1000x1000 frames of the demo's DaReNeRF run), the whole
+darenerf-render process 1.9-3.6 kB per pixel more of peak memory per extra pixel (BENCHMARKS.md, "Render size
+against memory"). A frame this refuses cannot fit; one it lets through may still fail, and then stops with the
+one-line out-of-memory error."""
 
 
 def physical_memory() -> int | None:

@@ -20,10 +20,7 @@ def tree(root: Path) -> list[str]:
     return sorted(str(p.relative_to(root)) for p in Path(root).rglob("*")) if Path(root).exists() else []
 
 
-@pytest.fixture
-def cli(capsys, monkeypatch) -> Callable[..., tuple[int, str, str]]:
-    """``cli(entrypoint, prog, argv) -> (exit status, stdout, stderr)`` for an entry point reading sys.argv."""
-
+def _runner(capture, monkeypatch) -> Callable[..., tuple[int, str, str]]:
     def call(entrypoint: Callable[..., None], prog: str, argv: list[str]) -> tuple[int, str, str]:
         monkeypatch.setattr(sys, "argv", [prog, *map(str, argv)])
         code = 0
@@ -31,10 +28,22 @@ def cli(capsys, monkeypatch) -> Callable[..., tuple[int, str, str]]:
             entrypoint()
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else 1
-        out, err = capsys.readouterr()
+        out, err = capture.readouterr()
         return code, out, err
 
     return call
+
+
+@pytest.fixture
+def cli(capsys, monkeypatch) -> Callable[..., tuple[int, str, str]]:
+    """``cli(entrypoint, prog, argv) -> (exit status, stdout, stderr)`` for an entry point reading sys.argv."""
+    return _runner(capsys, monkeypatch)
+
+
+@pytest.fixture
+def cli_fd(capfd, monkeypatch) -> Callable[..., tuple[int, str, str]]:
+    """:func:`cli`, captured at the file descriptors, where native code (COLMAP, libpng) writes."""
+    return _runner(capfd, monkeypatch)
 
 
 def assert_one_line_error(code: int, err: str, prog: str, *needles: str, status: int = 2) -> str:

@@ -6,9 +6,7 @@ from __future__ import annotations
 
 import os
 import re
-import sys
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pytest
@@ -22,24 +20,6 @@ pytest.importorskip("pycolmap")
 PROG = "darenerf-process"
 # glog's line prefix: severity, date, time (COLMAP's log lines)
 COLMAP_LOG = re.compile(r"^[IWEF]\d{8} \d\d:\d\d:\d\d", re.MULTILINE)
-
-
-@pytest.fixture
-def cli_fd(capfd, monkeypatch) -> Callable[..., tuple[int, str, str]]:
-    """``cli_fd(argv) -> (exit status, stdout, stderr)``, captured at the file descriptors, where native code
-    (COLMAP, libpng) writes."""
-
-    def call(argv: list) -> tuple[int, str, str]:
-        monkeypatch.setattr(sys, "argv", [PROG, *map(str, argv)])
-        code = 0
-        try:
-            process()
-        except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else 1
-        out, err = capfd.readouterr()
-        return code, out, err
-
-    return call
 
 
 def _photos(folder: Path, n: int = 4, size: int = 48, identical: bool = False) -> list[Path]:
@@ -67,7 +47,8 @@ def _damage_idat(path: Path) -> None:
 def test_truncated_photo_is_named_before_anything_runs(tmp_path, cli_fd):
     files = _photos(tmp_path / "photos")
     files[2].write_bytes(files[2].read_bytes()[:300])
-    code, out, err = cli_fd(["images", tmp_path / "photos", "--output", tmp_path / "ds", "--threads", "1"])
+    code, out, err = cli_fd(process, PROG, ["images", tmp_path / "photos", "--output", tmp_path / "ds",
+                                          "--threads", "1"])
     assert_one_line_error(code, err, PROG, f"{files[2]}: cannot decode the image (image file is truncated)")
     assert out == "" and not (tmp_path / "ds").exists()
 
@@ -77,7 +58,8 @@ def test_damaged_photos_are_counted(tmp_path, cli_fd):
     _damage_idat(files[1])
     files[3].write_bytes(b"not an image")
     (tmp_path / "ds").mkdir()  # an empty output folder is allowed; it stays empty
-    code, _, err = cli_fd(["images", tmp_path / "photos", "--output", tmp_path / "ds", "--threads", "1"])
+    code, _, err = cli_fd(process, PROG, ["images", tmp_path / "photos", "--output", tmp_path / "ds",
+                                        "--threads", "1"])
     line = assert_one_line_error(code, err, PROG, f"{files[1]}: cannot decode the image (",
                                  "; 1 more cannot be decoded either (im3.png)")
     assert "libpng" not in err and tree(tmp_path / "ds") == [], line
@@ -85,7 +67,7 @@ def test_damaged_photos_are_counted(tmp_path, cli_fd):
 
 def test_too_few_photos_name_the_input_folder(tmp_path, cli_fd):
     _photos(tmp_path / "one", n=1)
-    code, _, err = cli_fd(["images", tmp_path / "one", "--output", tmp_path / "ds"])
+    code, _, err = cli_fd(process, PROG, ["images", tmp_path / "one", "--output", tmp_path / "ds"])
     assert_one_line_error(code, err, PROG, f"{tmp_path / 'one'}: 1 image(s); structure-from-motion needs at least 3")
     assert "colmap" not in err and not (tmp_path / "ds").exists()
 
@@ -98,7 +80,7 @@ def _lines_that_are_not_ours(err: str) -> list[str]:
 def test_failed_reconstruction_names_the_input_folder_and_keeps_colmap_quiet(tmp_path, cli_fd):
     _photos(tmp_path / "same", n=3, identical=True)  # no baseline: nothing registers
     args = ["images", tmp_path / "same", "--threads", "1", "--camera-model", "PINHOLE"]
-    code, out, err = cli_fd([*args, "--output", tmp_path / "ds"])
+    code, out, err = cli_fd(process, PROG, [*args, "--output", tmp_path / "ds"])
     assert code == 2 and "Traceback" not in err
     last = err.strip().splitlines()[-1]
     assert last.startswith(f"{PROG}: error: {tmp_path / 'same'}: only 0 of 3 images registered"), last
@@ -106,7 +88,7 @@ def test_failed_reconstruction_names_the_input_folder_and_keeps_colmap_quiet(tmp
     assert _lines_that_are_not_ours(err) == [] and not COLMAP_LOG.search(out + err), err
     assert not (tmp_path / "ds").exists()
     # --verbose: COLMAP's log in the terminal, the same error line
-    code, out, err = cli_fd([*args, "--output", tmp_path / "ds2", "--verbose"])
+    code, out, err = cli_fd(process, PROG, [*args, "--output", tmp_path / "ds2", "--verbose"])
     assert code == 2 and err.strip().splitlines()[-1] == last
     assert COLMAP_LOG.search(err) and "Feature extraction" in err
 
@@ -115,8 +97,8 @@ def test_good_capture_writes_colmap_log_to_a_file(tmp_path, cli_fd, capfd):
     from tests.test_process import write_textured_scene
 
     write_textured_scene(tmp_path / "photos")
-    code, out, err = cli_fd(["images", tmp_path / "photos", "--output", tmp_path / "ds", "--threads", "1",
-                             "--camera-model", "PINHOLE"])
+    code, out, err = cli_fd(process, PROG, ["images", tmp_path / "photos", "--output", tmp_path / "ds",
+                                            "--threads", "1", "--camera-model", "PINHOLE"])
     assert code == 0, err
     assert re.search(r"^(\d+) of 10 images registered", out, re.MULTILINE), out
     assert _lines_that_are_not_ours(err) == [] and not COLMAP_LOG.search(out + err), err
