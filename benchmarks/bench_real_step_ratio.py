@@ -12,6 +12,14 @@ grows at the upsamplings).
         --max-steps 1200 --threads 1 --json outputs/real_step_ratio.json
 
 Existing runs trained side by side can be compared without training: ``--runs RUN_A RUN_B``.
+
+``--resumed RUN_A RUN_B --rounds N`` times the steps of two finished runs where they ended, at their final grid
+and occupancy: both are resumed from their newest checkpoint (copies in a temporary folder; the runs are not
+touched) in this one process, on ``--threads``, and their steps alternate (A, B, A, B ...) so that machine load hits
+both alike; reported are the median step of each and the median of the per-round ratios. Seconds instead of the
+tens of minutes of a side-by-side training, for the steps where the ratio is largest (the last window above):
+
+    python benchmarks/bench_real_step_ratio.py --resumed RUN_DARENERF RUN_HEXPLANE --rounds 40 --threads 1
 """
 
 from __future__ import annotations
@@ -88,6 +96,48 @@ def train_side_by_side(args: argparse.Namespace, root: Path) -> list[Path]:
     return runs
 
 
+def resumed_rounds(runs: list[Path], rounds: int, warmup: int, threads: int) -> dict[str, Any]:
+    """Steps of ``runs`` resumed where they ended, alternating, in this process (see the module docstring)."""
+    import dataclasses
+    import shutil
+    import statistics
+
+    import torch
+
+    from darenerf_plugin.engine.run_dir import load_run_config
+    from darenerf_plugin.engine.trainer import Trainer
+
+    torch.set_num_threads(threads)
+    work = Path(tempfile.mkdtemp(prefix="resumed_step_ratio_"))
+    trainers = []
+    try:
+        for i, run in enumerate(runs):
+            copy = work / f"{i}-{run.name}"
+            shutil.copytree(run, copy, ignore=shutil.ignore_patterns("tensorboard", "train.lock", "*.mp4", "renders"))
+            cfg = dataclasses.replace(load_run_config(copy), output_dir=copy, resume=True, threads=threads)
+            trainers.append(Trainer(cfg, quiet=True))
+        times: list[list[float]] = [[] for _ in trainers]
+        for r in range(warmup + rounds):
+            for t, out in zip(trainers, times):
+                start = time.perf_counter()
+                t.train_step()
+                t.step += 1
+                if r >= warmup:
+                    out.append(time.perf_counter() - start)
+        per_round = [a / b for a, b in zip(times[0], times[1])]
+        return {"steps_from": [t.step - warmup - rounds for t in trainers],
+                "median_ms": [1e3 * statistics.median(x) for x in times],
+                "ratio_of_medians": statistics.median(times[0]) / statistics.median(times[1]),
+                "ratio_median_per_round": statistics.median(per_round),
+                "ratio_per_round_quartiles": statistics.quantiles(per_round, n=4) if len(per_round) > 1 else [],
+                "rounds": rounds, "warmup": warmup}
+    finally:
+        for t in trainers:
+            if t.lock is not None:
+                t.lock.release()
+        shutil.rmtree(work, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, help="scene folder (needed unless --runs)")
@@ -99,12 +149,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--log-every", type=int, default=50)
     ap.add_argument("--windows", type=int, default=4, help="equal windows of steps for the per-window ratios")
     ap.add_argument("--runs", nargs=2, type=Path, help="compare these two runs (trained side by side) instead")
+    ap.add_argument("--resumed", nargs=2, type=Path, help="time these two finished runs' steps where they ended, "
+                    "alternating in one process (see above) instead")
+    ap.add_argument("--rounds", type=int, default=40, help="--resumed: timed rounds (one step of each run)")
+    ap.add_argument("--warmup", type=int, default=3, help="--resumed: untimed rounds first")
     ap.add_argument("--keep", type=Path, default=None, help="train into this folder and keep the runs")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("extra", nargs="*", help="after --: more darenerf-train flags for both runs")
     args = ap.parse_args(argv)
     load_before = os.getloadavg()
     start = time.time()
+    if args.resumed:
+        res = resumed_rounds(list(args.resumed), args.rounds, args.warmup, args.threads)
+        labels = [r.name for r in args.resumed]
+        res.update(labels=labels, runs=[str(r) for r in args.resumed], load_before=load_before,
+                   load_after=os.getloadavg(), seconds=time.time() - start, machine=benchlib.cpu_model(),
+                   threads=args.threads)
+        print(f"{labels[0]} / {labels[1]} resumed at steps {res['steps_from'][0]} / {res['steps_from'][1]}, "
+              f"{args.rounds} rounds: median step {res['median_ms'][0]:.1f} / {res['median_ms'][1]:.1f} ms, "
+              f"ratio {res['ratio_of_medians']:.3f} (median per round {res['ratio_median_per_round']:.3f})")
+        benchlib.write_json(args.json, res)
+        return res
     if args.runs:
         runs = list(args.runs)
         labels = [r.name for r in runs]

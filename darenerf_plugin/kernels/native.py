@@ -1,6 +1,7 @@
 """The optional compiled CPU kernels: bilinear plane sampling (bilinear_cpu.cpp), the level-1 DTCWT
 (dtcwt_cpu.cpp), the video importance weights (importance_cpu.cpp), the occupancy-grid lookup
-(occupancy_cpu.cpp) and the TV loss with its gradient (tv_cpu.cpp); each file says why it exists.
+(occupancy_cpu.cpp) and the TV loss with its gradient (tv_cpu.cpp), with the vector type of simd_cpu.cpp; each
+file says why it exists.
 
 It is compiled on first use with ``torch.utils.cpp_extension.load_inline`` (needs a C++ compiler and ninja;
 about 30 s on 2 cores, then cached under ``$TORCH_EXTENSIONS_DIR``). If compilation is impossible the caller
@@ -32,7 +33,7 @@ from torch import Tensor
 from darenerf_plugin.utils.locks import FileLock, LockHeld
 
 _SOURCES = [Path(__file__).with_name(n)
-            for n in ("bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp", "occupancy_cpu.cpp",
+            for n in ("simd_cpu.cpp", "bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp", "occupancy_cpu.cpp",
                       "tv_cpu.cpp")]
 
 

@@ -1,5 +1,5 @@
 """The compiled TV (value and gradient in one pass) equals its PyTorch twin: planes (1, C, H, W) and subband maps
-(1, C, 6, H, W, 2) of odd, thin and single-texel sizes, both time-axis weights, float32 and float64, a
+(1, C, 6, H, W, 2) of odd, thin, single-texel and vector-loop sizes, both time-axis weights, float32 and float64, a
 non-contiguous input; a subband map's TV is the TV of its (1, 12 C, H, W) rearrangement; and the field's TV loss
 uses it on CPU; the loss weight applied in the kernel equals the weighted twin."""
 
@@ -12,7 +12,9 @@ from darenerf_plugin.kernels.regularizers import total_variation, total_variatio
 pytestmark = pytest.mark.skipif(not native.available(), reason="native kernel not buildable here")
 
 SHAPES = [(1, 5, 7, 9), (1, 3, 1, 6), (1, 3, 6, 1), (1, 2, 2, 2), (1, 1, 1, 1), (1, 4, 6, 5, 7, 2),
-          (1, 2, 6, 1, 3, 2), (1, 2, 6, 3, 1, 2), (1, 1, 6, 2, 2, 2)]
+          (1, 2, 6, 1, 3, 2), (1, 2, 6, 3, 1, 2), (1, 1, 6, 2, 2, 2),
+          # rows long enough for the kernel's vector loop, with a tail after it: 37, 64 and 42 values
+          (1, 3, 5, 37), (1, 2, 3, 64), (1, 2, 6, 4, 21, 2)]
 
 
 def _grad(fn, x, width_weight):

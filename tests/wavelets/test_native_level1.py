@@ -30,7 +30,9 @@ def _run(use_native: bool, x: torch.Tensor, biort: str):
 
 @pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 2e-5)])
 @pytest.mark.parametrize("biort", BIORT_NAMES)
-@pytest.mark.parametrize("shape", [(1, 3, 16, 12), (2, 2, 6, 10), (1, 1, 2, 2), (1, 4, 34, 18)])
+# widths below one vector, between one and the four-vector block, exactly one block and blocks with a tail
+@pytest.mark.parametrize("shape", [(1, 3, 16, 12), (2, 2, 6, 10), (1, 1, 2, 2), (1, 4, 34, 18), (1, 2, 8, 32),
+                                   (1, 2, 20, 70), (2, 1, 4, 46)])
 def test_native_equals_reference(shape, biort, dtype, tol):
     x = torch.randn(*shape, generator=torch.Generator().manual_seed(0), dtype=dtype)
     for a, b in zip(_run(True, x, biort), _run(False, x, biort)):
