@@ -13,7 +13,8 @@ grows at the upsamplings).
 
 Existing runs trained side by side can be compared without training: ``--runs RUN_A RUN_B``.
 
-``--resumed RUN_A RUN_B --rounds N`` times the steps of two finished runs where they ended, at their final grid
+``--resumed RUN_A RUN_B --rounds N`` (``--profile K``: then K steps of each under torch.profiler, the ops side by
+side) times the steps of two finished runs where they ended, at their final grid
 and occupancy: both are resumed from their newest checkpoint (copies in a temporary folder; the runs are not
 touched) in this one process, on ``--threads``, and their steps alternate (A, B, A, B ...) so that machine load hits
 both alike; reported are the median step of each and the median of the per-round ratios. Seconds instead of the
@@ -75,12 +76,25 @@ def ratios(a: dict[int, float], b: dict[int, float], windows: int = 4,
     return out
 
 
+def _train_command() -> str:
+    """darenerf-train: on PATH, else beside this interpreter (a virtual environment that is not activated)."""
+    import shutil
+
+    found = shutil.which("darenerf-train")
+    if found:
+        return found
+    beside = Path(sys.executable).parent / "darenerf-train"
+    if beside.exists():
+        return str(beside)
+    raise SystemExit("darenerf-train is neither on PATH nor beside this Python: install the package first")
+
+
 def train_side_by_side(args: argparse.Namespace, root: Path) -> list[Path]:
     """Start one darenerf-train per method at once and wait for all of them."""
     procs, runs = [], []
     for m in args.methods:
         out = root / m
-        cmd = ["darenerf-train", m, "--data", str(args.data), "--preset", args.preset, "--threads", str(args.threads),
+        cmd = [_train_command(), m, "--data", str(args.data), "--preset", args.preset, "--threads", str(args.threads),
                "--seed", str(args.seed), "--output-dir", str(out), "--log-every", str(args.log_every),
                "--eval-images", "1"]
         if args.max_steps:
@@ -96,8 +110,10 @@ def train_side_by_side(args: argparse.Namespace, root: Path) -> list[Path]:
     return runs
 
 
-def resumed_rounds(runs: list[Path], rounds: int, warmup: int, threads: int) -> dict[str, Any]:
-    """Steps of ``runs`` resumed where they ended, alternating, in this process (see the module docstring)."""
+def resumed_rounds(runs: list[Path], rounds: int, warmup: int, threads: int, profile: int = 0) -> dict[str, Any]:
+    """Steps of ``runs`` resumed where they ended, alternating, in this process (see the module docstring); with
+    ``profile`` > 0, then that many more steps of each under torch.profiler, whose ops by self CPU time per step
+    (ms) go to the result's ``profile``."""
     import dataclasses
     import shutil
     import statistics
@@ -116,6 +132,7 @@ def resumed_rounds(runs: list[Path], rounds: int, warmup: int, threads: int) -> 
             shutil.copytree(run, copy, ignore=shutil.ignore_patterns("tensorboard", "train.lock", "*.mp4", "renders"))
             cfg = dataclasses.replace(load_run_config(copy), output_dir=copy, resume=True, threads=threads)
             trainers.append(Trainer(cfg, quiet=True))
+        start_steps = [t.step for t in trainers]
         times: list[list[float]] = [[] for _ in trainers]
         for r in range(warmup + rounds):
             for t, out in zip(trainers, times):
@@ -125,7 +142,8 @@ def resumed_rounds(runs: list[Path], rounds: int, warmup: int, threads: int) -> 
                 if r >= warmup:
                     out.append(time.perf_counter() - start)
         per_round = [a / b for a, b in zip(times[0], times[1])]
-        return {"steps_from": [t.step - warmup - rounds for t in trainers],
+        profiles = [_profile(t, profile) for t in trainers] if profile > 0 else []
+        return {"profile": profiles, "steps_from": start_steps,
                 "median_ms": [1e3 * statistics.median(x) for x in times],
                 "ratio_of_medians": statistics.median(times[0]) / statistics.median(times[1]),
                 "ratio_median_per_round": statistics.median(per_round),
@@ -136,6 +154,18 @@ def resumed_rounds(runs: list[Path], rounds: int, warmup: int, threads: int) -> 
             if t.lock is not None:
                 t.lock.release()
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _profile(trainer: Any, steps: int) -> dict[str, float]:
+    """Self CPU milliseconds per step of each op over ``steps`` more steps of ``trainer``."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(steps):
+            trainer.train_step()
+            trainer.step += 1
+    rows = sorted(((e.key, e.self_cpu_time_total / 1e3 / steps) for e in prof.key_averages()), key=lambda r: -r[1])
+    return dict(rows)
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -153,6 +183,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     "alternating in one process (see above) instead")
     ap.add_argument("--rounds", type=int, default=40, help="--resumed: timed rounds (one step of each run)")
     ap.add_argument("--warmup", type=int, default=3, help="--resumed: untimed rounds first")
+    ap.add_argument("--profile", type=int, default=0, help="--resumed: then profile this many steps of each run "
+                    "(torch.profiler; the ops with the most self CPU time per step, side by side)")
     ap.add_argument("--keep", type=Path, default=None, help="train into this folder and keep the runs")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("extra", nargs="*", help="after --: more darenerf-train flags for both runs")
@@ -160,7 +192,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     load_before = os.getloadavg()
     start = time.time()
     if args.resumed:
-        res = resumed_rounds(list(args.resumed), args.rounds, args.warmup, args.threads)
+        res = resumed_rounds(list(args.resumed), args.rounds, args.warmup, args.threads, args.profile)
         labels = [r.name for r in args.resumed]
         res.update(labels=labels, runs=[str(r) for r in args.resumed], load_before=load_before,
                    load_after=os.getloadavg(), seconds=time.time() - start, machine=benchlib.cpu_model(),
@@ -168,6 +200,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         print(f"{labels[0]} / {labels[1]} resumed at steps {res['steps_from'][0]} / {res['steps_from'][1]}, "
               f"{args.rounds} rounds: median step {res['median_ms'][0]:.1f} / {res['median_ms'][1]:.1f} ms, "
               f"ratio {res['ratio_of_medians']:.3f} (median per round {res['ratio_median_per_round']:.3f})")
+        if res["profile"]:
+            a, b = res["profile"]
+            top = sorted(set(list(a)[:15]) | set(list(b)[:15]), key=lambda k: -(a.get(k, 0) - b.get(k, 0)))
+            print(benchlib.markdown_table(["op (self CPU)", f"{labels[0]} ms/step", f"{labels[1]} ms/step", "difference"],
+                                          [[k, f"{a.get(k, 0):.1f}", f"{b.get(k, 0):.1f}",
+                                            f"{a.get(k, 0) - b.get(k, 0):+.1f}"] for k in top]))
         benchlib.write_json(args.json, res)
         return res
     if args.runs:

@@ -64,3 +64,19 @@ def test_too_few_common_steps(bench, tmp_path):
     a = {50: 1.0}
     with pytest.raises(ValueError, match="fewer than two"):
         bench.ratios(a, {50: 1.0, 100: 2.0})
+
+
+def _tree(run: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()}
+
+
+def test_resumed_rounds_time_both_runs_from_where_they_ended_and_leave_them_alone(bench, tiny_run):
+    before = _tree(tiny_run)
+    res = bench.resumed_rounds([tiny_run, tiny_run], rounds=3, warmup=1, threads=1, profile=1)
+    assert res["steps_from"] == [30, 30]  # the newest checkpoint of a 30-step run
+    assert res["rounds"] == 3 and len(res["median_ms"]) == 2 and min(res["median_ms"]) > 0
+    # the same run against itself: the per-round ratios straddle 1 within a shared machine's noise
+    assert 0.5 < res["ratio_median_per_round"] < 2.0
+    # one profiled step of each: the plane sampling of both runs is among their ops, in ms per step
+    assert len(res["profile"]) == 2 and all(p.get("PlanePairSample", 0) > 0 for p in res["profile"])
+    assert _tree(tiny_run) == before  # trained in copies: not a byte of the run changed
