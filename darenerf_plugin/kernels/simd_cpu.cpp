@@ -3,8 +3,8 @@
 // Why: the filters and sums of the kernels run along rows of 16-300 values. Left to itself the compiler splits a
 // block of sums into 8 + 4 + 2 + 1 + 1 lanes and spills them, or widens float sums to double; spelled as vectors
 // through the GCC / Clang vector extension they stay in registers (the build's -march decides the instructions:
-// two SSE registers, one AVX register or half an AVX-512 one), 2-3x faster (benchmarks/bench_dtcwt.py,
-// benchmarks/bench_tv.py).
+// two SSE registers, one AVX register or half an AVX-512 one): the DTCWT and TV kernels of one step at the quick
+// video preset's final grid 1.35-1.9x faster than with one pass per filter tap (benchmarks/bench_kernel_sources.py).
 #include <cstdint>
 #include <cstring>
 
