@@ -4,7 +4,7 @@ commit's), timed round robin in one process on the maps of the quick video prese
 The DTCWT decode (``dtcwt_l1_synthesis``), its adjoint (``dtcwt_l1_analysis``, the decode's backward) and the TV
 with its gradient (``total_variation_fused``) on the planes of a DaReNeRF field (density 24 / appearance 48
 channels, six spatial and six spatio-temporal planes at ``--grid`` / ``--time-grid``, sizes rounded as the DaRe
-planes round them) and, for the TV, on their coefficient maps and on HexPlane's planes. Both builds get the same
+planes round them: the planes of benchmarks/bench_tv.py) and, for the TV, on their coefficient maps and on HexPlane's planes. Both builds get the same
 inputs and their outputs are compared (largest difference relative to the largest value). Round robin (old, new,
 old, new ...) so that load from other processes hits both alike; a shared machine's timings swing by 1.5x from one
 process to the next, which is why two builds are not compared in two processes.
@@ -22,18 +22,19 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
 
 import benchlib
 
+from bench_tv import maps
+
 from darenerf_plugin.kernels import native
-from darenerf_plugin.planes.dare import DarePlaneConfig
 from darenerf_plugin.utils import heap
 from darenerf_plugin.wavelets.transform import _level1
 
-PAIRS = ((0, 1), (0, 2), (1, 2))  # XY, XZ, YZ of (X, Y, Z); their spatio-temporal partners pair the third axis with T
 FUNCTIONS = ["dtcwt_l1_synthesis", "dtcwt_l1_analysis", "total_variation_fused"]
 
 
@@ -56,18 +57,7 @@ def sources(folder: Path | None) -> list[Path]:
     return out
 
 
-def field_planes(grid: tuple[int, int, int], time_grid: int) -> list[torch.Tensor]:
-    size = DarePlaneConfig().round_size
-    planes = []
-    for c in (24, 48):
-        for a, b in PAIRS:
-            planes.append(0.1 * torch.randn(c, size(grid[b]), size(grid[a])))
-        for a in range(3):
-            planes.append(0.1 * torch.randn(c, size(time_grid), size(grid[2 - a])))
-    return planes
-
-
-def cases(mod, planes: list[torch.Tensor]) -> dict[str, callable]:
+def cases(mod, planes: list[torch.Tensor]) -> dict[str, Callable[[], list[torch.Tensor]]]:
     an, syn = _level1("near_sym_a", torch.float32, torch.device("cpu"))
     coefs = [mod.dtcwt_l1_analysis(p, an.two.contiguous(), an.four.contiguous()) for p in planes]
 
@@ -106,7 +96,7 @@ def main() -> None:
     heap.configure("keep")
     mods = {"old": build(sources(args.old), "old"), "new": build(sources(None), "new")}
     torch.manual_seed(0)
-    planes = field_planes(tuple(args.grid), args.time_grid)
+    planes = [p[0] for p in maps(tuple(args.grid), args.time_grid)["planes"]]  # (C, H, W), as the kernels take
     fns = {label: cases(m, planes) for label, m in mods.items()}
     names = list(fns["new"])
     diffs = {}
@@ -114,15 +104,8 @@ def main() -> None:
         a, b = fns["old"][n](), fns["new"][n]()
         scale = max(float(t.abs().max()) for t in a)
         diffs[n] = max(float((x - y).abs().max()) for x, y in zip(a, b)) / max(scale, 1e-30)
-    for _ in range(args.warmup):
-        for n in names:
-            for label in mods:
-                fns[label][n]()
-    samples: dict[str, list[float]] = {f"{n}/{label}": [] for n in names for label in mods}
-    for _ in range(args.repeats):
-        for n in names:
-            for label in mods:
-                samples[f"{n}/{label}"].append(benchlib.timed(fns[label][n], device))
+    samples = benchlib.round_robin({f"{n}/{label}": fns[label][n] for n in names for label in mods}, args.repeats,
+                                   args.warmup, device)
     res = {"machine": benchlib.machine_info(device, args.threads), "grid": list(args.grid),
            "time_grid": args.time_grid, "old": str(args.old), "max_relative_difference": diffs,
            "cases": {c: benchlib.stats(v) for c, v in samples.items()}}

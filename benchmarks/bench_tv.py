@@ -61,14 +61,8 @@ def main() -> None:
         raise SystemExit("the compiled kernel could not be built here (see the warning above)")
     torch.manual_seed(0)
     m = {d: [x.to(device) for x in xs] for d, xs in maps(tuple(args.grid), args.time_grid).items()}
-    cases = [(d, k) for d in m for k in fns]
-    for _ in range(args.warmup):
-        for d, k in cases:
-            tv_step(fns[k], m[d])
-    samples: dict[str, list[float]] = {f"{d}/{k}": [] for d, k in cases}
-    for _ in range(args.repeats):  # round robin
-        for d, k in cases:
-            samples[f"{d}/{k}"].append(benchlib.timed(lambda: tv_step(fns[k], m[d]), device))
+    cases = {f"{d}/{k}": (lambda f=fns[k], xs=m[d]: tv_step(f, xs)) for d in m for k in fns}
+    samples = benchlib.round_robin(cases, args.repeats, args.warmup, device)
     res = {"machine": benchlib.machine_info(device, args.threads), "grid": list(args.grid),
            "time_grid": args.time_grid, "values": {d: sum(x.numel() for x in m[d]) for d in m},
            "cases": {c: benchlib.stats(v) for c, v in samples.items()}}

@@ -74,6 +74,20 @@ def timed(fn: Callable[[], Any], device: torch.device) -> float:
     return time.perf_counter() - t0
 
 
+def round_robin(cases: dict[str, Callable[[], Any]], repeats: int, warmup: int,
+                device: torch.device) -> dict[str, list[float]]:
+    """Seconds of every case per round, the cases in turn within each round (A, B, C, A, B, C ...) so that load
+    from other processes hits them alike; ``warmup`` untimed rounds first."""
+    for _ in range(warmup):
+        for fn in cases.values():
+            fn()
+    samples: dict[str, list[float]] = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            samples[name].append(timed(fn, device))
+    return samples
+
+
 def stats(samples: list[float]) -> dict[str, Any]:
     return {"median": statistics.median(samples), "min": min(samples), "max": max(samples), "n": len(samples),
             "samples": samples}

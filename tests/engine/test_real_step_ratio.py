@@ -77,6 +77,6 @@ def test_resumed_rounds_time_both_runs_from_where_they_ended_and_leave_them_alon
     assert res["rounds"] == 3 and len(res["median_ms"]) == 2 and min(res["median_ms"]) > 0
     # the same run against itself: the per-round ratios straddle 1 within a shared machine's noise
     assert 0.5 < res["ratio_median_per_round"] < 2.0
-    # one profiled step of each: the plane sampling of both runs is among their ops, in ms per step
-    assert len(res["profile"]) == 2 and all(p.get("PlanePairSample", 0) > 0 for p in res["profile"])
+    # one profiled step of each: the optimiser step of both runs is among their ops, in ms per step
+    assert len(res["profile"]) == 2 and all(p.get("Optimizer.step#Adam.step", 0) > 0 for p in res["profile"])
     assert _tree(tiny_run) == before  # trained in copies: not a byte of the run changed
