@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from darenerf_plugin.data.colmap_files import check_binary_model, diagnose_text_model
+from darenerf_plugin.data.colmap_files import check_binary_model, diagnose_text_model, layout_files
 from darenerf_plugin.data.poses import colmap_to_opengl_c2w
 from darenerf_plugin.errors import DataError
 
@@ -84,6 +84,16 @@ def _registered(image) -> bool:  # noqa: ANN001
     return bool(image.has_pose if hasattr(image, "has_pose") else image.registered)
 
 
+def _diagnose(model_dir: Path, ext: str, files: dict[str, Path]) -> DataError | None:
+    """Why pycolmap refused the model, naming the file and the field or line, or None when our checks find nothing.
+    Run only once pycolmap has refused it, so that these checks never refuse a model COLMAP reads."""
+    try:
+        layout = layout_files(model_dir, ext)  # rigs without frames or frames without rigs
+    except DataError as exc:
+        return exc
+    return diagnose_text_model({**files, **layout}) if ext == "txt" else None
+
+
 def read_colmap_model(model_dir: Path) -> ColmapModel:
     """Read ``model_dir`` (a ``sparse/N`` folder) with pycolmap and validate what we use.
 
@@ -102,10 +112,8 @@ def read_colmap_model(model_dir: Path) -> ColmapModel:
     try:
         (rec.read_binary if ext == "bin" else rec.read_text)(str(model_dir))
     except Exception as exc:  # pycolmap raises ValueError / RuntimeError with COLMAP's check message
-        found = diagnose_text_model(files) if ext == "txt" else None
-        if found is not None:
-            raise found from None
-        raise DataError(model_dir, f"{ext} model", f"pycolmap cannot read it: {exc}") from None
+        found = _diagnose(model_dir, ext, files)
+        raise (found or DataError(model_dir, f"{ext} model", f"pycolmap cannot read it: {exc}")) from None
 
     names, ids, c2ws, intr, dist, models, unregistered = [], [], [], [], [], [], []
     for image_id in sorted(rec.images):

@@ -8,6 +8,8 @@ about half a second per million points.
 
 Text files cannot make COLMAP allocate more than the file holds, so they are left to pycolmap; when it refuses
 one, :func:`diagnose_text_model` finds the line at fault (pycolmap's own message names neither file nor line).
+Rigs and frames (COLMAP >= 3.12) are checked too, with the references between the files that COLMAP checks: a
+rig's cameras in cameras.txt, a frame's rig in rigs.txt and its sensors in that rig, each image in one frame.
 
 The layouts (little-endian, no padding) follow COLMAP's ``reconstruction_io_binary.cc`` / ``_text.cc``.
 """
@@ -214,14 +216,17 @@ def check_cameras_text(text: str, path: Path) -> set[int]:
         for token in params:
             if problem := _problem(token, "float"):
                 raise DataError(path, f"line {n}, PARAMS", problem)
+        if int(tokens[0]) in ids:
+            raise DataError(path, f"line {n}, CAMERA_ID", f"camera {tokens[0]} is listed twice")
         ids.add(int(tokens[0]))
     return ids
 
 
-def check_images_text(text: str, path: Path, camera_ids: set[int]) -> set[int]:
-    """Image lines in pairs (pose line, then the 2D points line, which may be empty); returns the image ids."""
+def check_images_text(text: str, path: Path, camera_ids: set[int]) -> dict[int, list[int]]:
+    """Image lines in pairs (pose line, then the 2D points line, which may be empty); returns each image's
+    POINT3D_IDs, one per 2D point."""
     lines = _lines(text)
-    ids = set()
+    ids: dict[int, list[int]] = {}
     k = 0
     while k < len(lines):
         line = lines[k].strip()
@@ -233,7 +238,9 @@ def check_images_text(text: str, path: Path, camera_ids: set[int]) -> set[int]:
                       "ifffffffis", f"line {k}", path)
         if int(tokens[8]) not in camera_ids:
             raise DataError(path, f"line {k}, CAMERA_ID", f"camera {tokens[8]} is not in cameras.txt")
-        ids.add(int(tokens[0]))
+        if int(tokens[0]) in ids:
+            raise DataError(path, f"line {k}, IMAGE_ID", f"image {tokens[0]} is listed twice")
+        image = ids.setdefault(int(tokens[0]), [])
         if k == len(lines):  # COLMAP drops an image whose 2D points line is missing
             raise DataError(path, f"line {k}, POINTS2D", "the file ends before the image's 2D points line (which "
                                                          "may be blank, but must be there)")
@@ -244,32 +251,165 @@ def check_images_text(text: str, path: Path, camera_ids: set[int]) -> set[int]:
         for j, token in enumerate(points):
             if problem := _problem(token, "int" if j % 3 == 2 else "float"):
                 raise DataError(path, f"line {k}, POINTS2D", problem)
+        image.extend(int(token) for token in points[2::3])
     return ids
 
 
-def check_points3d_text(text: str, path: Path, image_ids: set[int]) -> None:
+def check_points3d_text(text: str, path: Path, images: dict[int, list[int]]) -> None:
+    """Every point line, and its track against images.txt: each (IMAGE_ID, POINT2D_IDX) names a 2D point of that
+    image whose POINT3D_ID is this point (COLMAP checks both)."""
+    ids = set()
     for n, line in _data_lines(text):
         tokens = line.split()
         _check_fields(tokens, ("POINT3D_ID", "X", "Y", "Z", "R", "G", "B", "ERROR"), "ifffiiif", f"line {n}", path)
+        point = int(tokens[0])
+        if point in ids:
+            raise DataError(path, f"line {n}, POINT3D_ID", f"point {point} is listed twice")
+        ids.add(point)
         track = tokens[8:]
         if len(track) % 2:
             raise DataError(path, f"line {n}, TRACK", f"{len(track)} values, not pairs (IMAGE_ID POINT2D_IDX)")
-        for j, token in enumerate(track):
+        for token in track:
             if problem := _problem(token, "int"):
                 raise DataError(path, f"line {n}, TRACK", problem)
-            if j % 2 == 0 and int(token) not in image_ids:
-                raise DataError(path, f"line {n}, TRACK", f"image {token} is not in images.txt")
+        for image, index in zip(map(int, track[0::2]), map(int, track[1::2])):
+            if image not in images:
+                raise DataError(path, f"line {n}, TRACK", f"image {image} is not in images.txt")
+            if not 0 <= index < len(images[image]):
+                raise DataError(path, f"line {n}, TRACK", f"image {image} has {len(images[image])} 2D points, no "
+                                                          f"index {index}")
+            if images[image][index] != point:
+                raise DataError(path, f"line {n}, TRACK", f"2D point {index} of image {image} belongs to point "
+                                                          f"{images[image][index]} in images.txt, not to {point}")
+
+
+# the sensor types COLMAP's text reader accepts in a rig or a frame (INVALID parses, then fails a check)
+_SENSOR_TYPES = ("CAMERA", "IMU")
+_POSE = ("QW", "QX", "QY", "QZ", "TX", "TY", "TZ")
+
+
+def _sensor(tokens: list[str], at: int, names: tuple[str, str], where: str, path: Path) -> tuple[str, int]:
+    """The (type, id) pair at ``tokens[at:at + 2]``: a known sensor type and an integer id."""
+    if tokens[at] not in _SENSOR_TYPES:
+        raise DataError(path, f"{where}, {names[0]}", f"unknown sensor type {tokens[at]!r} (expected "
+                                                      f"{' or '.join(_SENSOR_TYPES)})")
+    if problem := _problem(tokens[at + 1], "int"):
+        raise DataError(path, f"{where}, {names[1]}", problem)
+    return tokens[at], int(tokens[at + 1])
+
+
+def _ends_within(tokens: list[str], at: int, need: int, what: str, where: str, path: Path) -> None:
+    if len(tokens) < at + need:
+        raise DataError(path, where, f"the line ends within {what} ({len(tokens)} values)")
+
+
+def check_rigs_text(text: str, path: Path, camera_ids: set[int]) -> dict[int, set[tuple[str, int]]]:
+    """Every rig line: RIG_ID NUM_SENSORS, the reference sensor (type, id), then per further sensor (type, id,
+    HAS_POSE and, when it is not 0, the seven values of sensor_from_rig); a camera sensor must be in cameras.txt.
+    Returns each rig's sensors."""
+    rigs: dict[int, set[tuple[str, int]]] = {}
+    for n, line in _data_lines(text):
+        tokens = line.split()
+        where = f"line {n}"
+        _check_fields(tokens, ("RIG_ID", "NUM_SENSORS"), "ii", where, path)
+        rig_id, count = int(tokens[0]), int(tokens[1])
+        if count < 0:
+            raise DataError(path, f"{where}, NUM_SENSORS", f"{count} is negative")
+        if rig_id in rigs:
+            raise DataError(path, f"{where}, RIG_ID", f"rig {rig_id} is listed twice")
+        sensors: set[tuple[str, int]] = set()
+        at = 2
+        for k in range(count):
+            what = f"sensor {k + 1} of NUM_SENSORS {count} (SENSOR_TYPE SENSOR_ID" + (")" if k == 0 else
+                                                                                     " HAS_POSE)")
+            _ends_within(tokens, at, 2 if k == 0 else 3, what, f"{where}, SENSORS", path)
+            names = ("REF_SENSOR_TYPE", "REF_SENSOR_ID") if k == 0 else ("SENSOR_TYPE", "SENSOR_ID")
+            sensor = _sensor(tokens, at, names, where, path)
+            at += 2
+            if k > 0:
+                if problem := _problem(tokens[at], "int"):
+                    raise DataError(path, f"{where}, HAS_POSE", problem)
+                at += 1
+                if int(tokens[at - 1]):  # COLMAP reads any non-zero integer as "has a pose"
+                    _ends_within(tokens, at, 7, f"the pose of sensor {k + 1} ({' '.join(_POSE)})",
+                                 f"{where}, SENSORS", path)
+                    _check_fields(tokens[at:at + 7], _POSE, "fffffff", where, path)
+                    at += 7
+            if sensor in sensors:
+                raise DataError(path, f"{where}, SENSORS", f"sensor ({sensor[0]}, {sensor[1]}) is listed twice")
+            if sensor[0] == "CAMERA" and sensor[1] not in camera_ids:
+                raise DataError(path, f"{where}, SENSORS", f"camera {sensor[1]} is not in cameras.txt")
+            sensors.add(sensor)
+        rigs[rig_id] = sensors
+    return rigs
+
+
+def check_frames_text(text: str, path: Path, rigs: dict[int, set[tuple[str, int]]]) -> dict[int, int]:
+    """Every frame line: FRAME_ID RIG_ID, rig_from_world (7 values), NUM_DATA_IDS, then per data id (type, sensor
+    id, data id), the sensor one of the rig's; no image in two frames. Returns image id -> frame id."""
+    frames: set[int] = set()
+    image_frame: dict[int, int] = {}
+    for n, line in _data_lines(text):
+        tokens = line.split()
+        where = f"line {n}"
+        _check_fields(tokens, ("FRAME_ID", "RIG_ID", *_POSE, "NUM_DATA_IDS"), "ii" + "f" * 7 + "i", where, path)
+        frame_id, rig_id, count = int(tokens[0]), int(tokens[1]), int(tokens[9])
+        if frame_id in frames:
+            raise DataError(path, f"{where}, FRAME_ID", f"frame {frame_id} is listed twice")
+        frames.add(frame_id)
+        if rig_id not in rigs:
+            raise DataError(path, f"{where}, RIG_ID", f"rig {rig_id} is not in rigs.txt")
+        if count < 0:
+            raise DataError(path, f"{where}, NUM_DATA_IDS", f"{count} is negative")
+        for k in range(count):
+            at = 10 + 3 * k
+            _ends_within(tokens, at, 3, f"data id {k + 1} of NUM_DATA_IDS {count} (SENSOR_TYPE SENSOR_ID DATA_ID)",
+                         f"{where}, DATA_IDS", path)
+            sensor = _sensor(tokens, at, ("SENSOR_TYPE", "SENSOR_ID"), where, path)
+            if problem := _problem(tokens[at + 2], "int"):
+                raise DataError(path, f"{where}, DATA_ID", problem)
+            if sensor not in rigs[rig_id]:
+                raise DataError(path, f"{where}, DATA_IDS", f"sensor ({sensor[0]}, {sensor[1]}) is not one of rig "
+                                                            f"{rig_id}'s in rigs.txt")
+            if sensor[0] == "CAMERA":
+                image = int(tokens[at + 2])
+                if image in image_frame:
+                    raise DataError(path, f"{where}, DATA_IDS", f"image {image} is in frame {image_frame[image]} "
+                                                                f"too")
+                image_frame[image] = frame_id
+    return image_frame
+
+
+def layout_files(model_dir: Path, ext: str) -> dict[str, Path]:
+    """The 4.x layout's rigs and frames files of the model, {} for the 3.x layout; one without the other is a
+    DataError (COLMAP then fails looking up a rig or a frame, naming neither)."""
+    found = {stem: model_dir / f"{stem}.{ext}" for stem in ("rigs", "frames")}
+    present = [stem for stem, path in found.items() if path.is_file()]
+    if len(present) == 1:
+        other = "frames" if present[0] == "rigs" else "rigs"
+        raise DataError(found[other], other, f"missing ({present[0]}.{ext} is there: COLMAP's rig layout needs "
+                                             f"both, its older layout neither)")
+    return found if present else {}
 
 
 def diagnose_text_model(files: dict[str, Path]) -> DataError | None:
-    """After pycolmap refused a text model: the first malformed line of cameras.txt, images.txt or points3D.txt
-    (read in COLMAP's order, with the ids each file refers to), or None when these checks find nothing."""
+    """After pycolmap refused a text model: the first malformed line of cameras.txt, rigs.txt, frames.txt,
+    images.txt or points3D.txt (read in COLMAP's order, with the ids each file refers to), or None when these
+    checks find nothing. ``files`` holds rigs and frames for the 4.x layout."""
     def text(name: str) -> str:
         return files[name].read_text(encoding="utf-8", errors="replace")
 
     try:
         cameras = check_cameras_text(text("cameras"), files["cameras"])
+        image_frame = None
+        if "rigs" in files:
+            rigs = check_rigs_text(text("rigs"), files["rigs"], cameras)
+            image_frame = check_frames_text(text("frames"), files["frames"], rigs)
         images = check_images_text(text("images"), files["images"], cameras)
+        if image_frame is not None and (orphans := sorted(images.keys() - image_frame.keys())):
+            raise DataError(files["frames"], "DATA_IDS", f"image {orphans[0]} of images.txt is in no frame"
+                                                         + (f" ({len(orphans)} images are not)" if len(orphans) > 1
+                                                            else ""))
         check_points3d_text(text("points3D"), files["points3D"], images)
     except DataError as exc:
         return exc

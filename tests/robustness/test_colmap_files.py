@@ -200,6 +200,125 @@ def test_malformed_2d_points_line(text_model):
     assert _error(text_model) == f"{path} [line {n}, POINTS2D]: 2 values, not triples (X Y POINT3D_ID)"
 
 
+def _tokens(path: Path, n: int) -> list[str]:
+    return path.read_text().split("\n")[n - 1].split()
+
+
+def _edit_line(path: Path, n: int, edit) -> None:  # noqa: ANN001 - list -> list
+    _replace_line(path, n, " ".join(edit(_tokens(path, n))))
+
+
+# the fixture's rig line is "1 1 CAMERA 1"; a frame line is FRAME_ID RIG_ID, 7 pose values, NUM_DATA_IDS, then
+# (CAMERA 1 IMAGE_ID); each edit is one COLMAP refuses without naming file or line
+@pytest.mark.parametrize(("stem", "edit", "where", "problem"), [
+    ("rigs", lambda t: ["x", *t[1:]], "RIG_ID", "'x' is not an integer"),
+    ("rigs", lambda t: t[:2], "SENSORS", "the line ends within sensor 1 of NUM_SENSORS 1 (SENSOR_TYPE SENSOR_ID) "
+                                         "(2 values)"),
+    ("rigs", lambda t: ["1", "2", *t[2:]], "SENSORS", "the line ends within sensor 2 of NUM_SENSORS 2 (SENSOR_TYPE "
+                                                      "SENSOR_ID HAS_POSE) (4 values)"),
+    ("rigs", lambda t: [*t[:2], "CAMRA", t[3]], "REF_SENSOR_TYPE", "unknown sensor type 'CAMRA' (expected CAMERA "
+                                                                   "or IMU)"),
+    ("rigs", lambda t: [*t[:3], "9"], "SENSORS", "camera 9 is not in cameras.txt"),
+    ("rigs", lambda t: ["1", "2", *t[2:], "IMU", "1", "1", "1", "0", "0", "0", "0.1", "x", "0.3"], "TY",
+     "'x' is not a decimal number"),
+    ("rigs", lambda t: ["1", "2", *t[2:], "CAMERA", "1", "0"], "SENSORS", "sensor (CAMERA, 1) is listed twice"),
+    ("frames", lambda t: [*t[:2], "q", *t[3:]], "QW", "'q' is not a decimal number"),
+    ("frames", lambda t: [t[0], "5", *t[2:]], "RIG_ID", "rig 5 is not in rigs.txt"),
+    ("frames", lambda t: [*t[:9], "2", *t[10:]], "DATA_IDS", "the line ends within data id 2 of NUM_DATA_IDS 2 "
+                                                             "(SENSOR_TYPE SENSOR_ID DATA_ID) (13 values)"),
+    ("frames", lambda t: [*t[:10], "IMX", *t[11:]], "SENSOR_TYPE", "unknown sensor type 'IMX' (expected CAMERA or "
+                                                                   "IMU)"),
+    ("frames", lambda t: [*t[:11], "3", t[12]], "DATA_IDS", "sensor (CAMERA, 3) is not one of rig 1's in rigs.txt"),
+    ("frames", lambda t: [*t[:12], "2"], "DATA_IDS", "image 2 is in frame 2 too"),
+])
+def test_malformed_rig_or_frame_line_is_named_by_file_line_and_column(text_model, stem, edit, where, problem):
+    path = text_model / f"{stem}.txt"
+    # the rig's line, or the last frame's (image 10), so that a clash with an earlier frame is found on this line
+    n = _line_of(path, "1 1 CAMERA") if stem == "rigs" else _line_of(path, "10 1 ")
+    _edit_line(path, n, edit)
+    assert _error(text_model) == f"{path} [line {n}, {where}]: {problem}"
+
+
+def test_duplicate_frame_rig_and_camera_ids_are_named(text_model):
+    frames = text_model / "frames.txt"
+    n = _line_of(frames, "2 1 ")
+    _edit_line(frames, n, lambda t: ["1", *t[1:]])
+    assert _error(text_model) == f"{frames} [line {n}, FRAME_ID]: frame 1 is listed twice"
+    cameras = text_model / "cameras.txt"
+    line = cameras.read_text().split("\n")[_line_of(cameras, "1 PINHOLE") - 1]
+    cameras.write_text(cameras.read_text().rstrip("\n") + f"\n{line}\n")
+    assert _error(text_model) == (f"{cameras} [line {_line_of(cameras, '1 PINHOLE') + 1}, CAMERA_ID]: camera 1 is "
+                                  "listed twice")
+
+
+def test_image_in_no_frame_and_a_missing_frames_file(text_model):
+    frames = text_model / "frames.txt"
+    n = _line_of(frames, "3 1 ")
+    _edit_line(frames, n, lambda t: [*t[:9], "0"])
+    assert _error(text_model) == f"{frames} [DATA_IDS]: image 3 of images.txt is in no frame"
+    frames.unlink()
+    assert _error(text_model) == (f"{frames} [frames]: missing (rigs.txt is there: COLMAP's rig layout needs both, "
+                                  "its older layout neither)")
+
+
+def test_rigs_without_frames_in_a_binary_model(model):
+    (model / "rigs.bin").unlink()
+    assert _error(model) == (f"{model / 'rigs.bin'} [rigs]: missing (frames.bin is there: COLMAP's rig layout needs "
+                             "both, its older layout neither)")
+
+
+def test_track_that_points_at_another_points_2d_point(text_model):
+    path = text_model / "points3D.txt"
+    n = _line_of(path, "1 ")
+    tokens = _tokens(path, n)
+    image, index = int(tokens[8]), int(tokens[9])
+    _edit_line(path, n, lambda t: [*t[:9], str(index + 1), *t[10:]])
+    err = _error(text_model)
+    assert err.startswith(f"{path} [line {n}, TRACK]: 2D point {index + 1} of image {image} belongs to point ")
+    _edit_line(path, n, lambda t: [*t[:9], "9999", *t[10:]])
+    assert _error(text_model).endswith("no index 9999")
+
+
+def test_every_line_edit_pycolmap_refuses_is_named(text_model, tmp_path):
+    """Random one-line edits of each file of the model (a token replaced, inserted, dropped, the line cut or
+    doubled): whenever pycolmap refuses the result, the diagnosis names a file and a line or field of it."""
+    import random
+    import shutil
+
+    from darenerf_plugin.data.colmap import _diagnose, model_files
+
+    rng = random.Random(0)
+    pool = ["x", "-1", "0", "1", "2", "99", "CAMERA", "IMU", "INVALID", "nan", "1.5", "1e3"]
+    refused = 0
+    for trial in range(120):
+        work = tmp_path / f"m{trial}"
+        shutil.copytree(text_model, work)
+        stem = ("cameras", "rigs", "frames", "images", "points3D")[trial % 5]
+        path = work / f"{stem}.txt"
+        lines = path.read_text().split("\n")
+        k = rng.choice([i for i, line in enumerate(lines) if line.strip() and not line.startswith("#")])
+        tokens, op = lines[k].split(), rng.randrange(5)
+        if op == 0:
+            tokens[rng.randrange(len(tokens))] = rng.choice(pool)
+        elif op == 1:
+            tokens = tokens[:rng.randrange(len(tokens))]
+        elif op == 2:
+            tokens.insert(rng.randrange(len(tokens) + 1), rng.choice(pool))
+        elif op == 3:
+            del tokens[rng.randrange(len(tokens))]
+        lines[k:k + 1] = [lines[k], lines[k]] if op == 4 else [" ".join(tokens)]
+        path.write_text("\n".join(lines))
+        try:
+            pycolmap.Reconstruction().read_text(str(work))
+            continue
+        except Exception:  # noqa: BLE001 - any refusal
+            refused += 1
+        found = _diagnose(work, *model_files(work))
+        assert found is not None, (stem, lines[k] if op != 4 else "doubled line")
+        assert str(found).startswith(str(work / ""))
+    assert refused >= 60  # the edits are mostly refused: the check exercises the diagnosis
+
+
 def test_malformed_text_line_at_the_cli(text_model, tmp_path, cli):
     path = text_model / "points3D.txt"
     n = _line_of(path, "1 ")
