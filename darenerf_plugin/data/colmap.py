@@ -84,7 +84,7 @@ def _registered(image) -> bool:  # noqa: ANN001
     return bool(image.has_pose if hasattr(image, "has_pose") else image.registered)
 
 
-def _diagnose(model_dir: Path, ext: str, files: dict[str, Path]) -> DataError | None:
+def diagnose_refusal(model_dir: Path, ext: str, files: dict[str, Path]) -> DataError | None:
     """Why pycolmap refused the model, naming the file and the field or line, or None when our checks find nothing.
     Run only once pycolmap has refused it, so that these checks never refuse a model COLMAP reads."""
     try:
@@ -112,7 +112,7 @@ def read_colmap_model(model_dir: Path) -> ColmapModel:
     try:
         (rec.read_binary if ext == "bin" else rec.read_text)(str(model_dir))
     except Exception as exc:  # pycolmap raises ValueError / RuntimeError with COLMAP's check message
-        found = _diagnose(model_dir, ext, files)
+        found = diagnose_refusal(model_dir, ext, files)
         raise (found or DataError(model_dir, f"{ext} model", f"pycolmap cannot read it: {exc}")) from None
 
     names, ids, c2ws, intr, dist, models, unregistered = [], [], [], [], [], [], []

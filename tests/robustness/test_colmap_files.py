@@ -285,7 +285,7 @@ def test_every_line_edit_pycolmap_refuses_is_named(text_model, tmp_path):
     import random
     import shutil
 
-    from darenerf_plugin.data.colmap import _diagnose, model_files
+    from darenerf_plugin.data.colmap import diagnose_refusal, model_files
 
     rng = random.Random(0)
     pool = ["x", "-1", "0", "1", "2", "99", "CAMERA", "IMU", "INVALID", "nan", "1.5", "1e3"]
@@ -313,7 +313,7 @@ def test_every_line_edit_pycolmap_refuses_is_named(text_model, tmp_path):
             continue
         except Exception:  # noqa: BLE001 - any refusal
             refused += 1
-        found = _diagnose(work, *model_files(work))
+        found = diagnose_refusal(work, *model_files(work))
         assert found is not None, (stem, lines[k] if op != 4 else "doubled line")
         assert str(found).startswith(str(work / ""))
     assert refused >= 60  # the edits are mostly refused: the check exercises the diagnosis
