@@ -4,10 +4,11 @@ commit's), timed round robin in one process on the maps of the quick video prese
 The DTCWT decode (``dtcwt_l1_synthesis``), its adjoint (``dtcwt_l1_analysis``, the decode's backward) and the TV
 with its gradient (``total_variation_fused``) on the planes of a DaReNeRF field (density 24 / appearance 48
 channels, six spatial and six spatio-temporal planes at ``--grid`` / ``--time-grid``, sizes rounded as the DaRe
-planes round them: the planes of benchmarks/bench_tv.py) and, for the TV, on their coefficient maps and on HexPlane's planes. Both builds get the same
-inputs and their outputs are compared (largest difference relative to the largest value). Round robin (old, new,
-old, new ...) so that load from other processes hits both alike; a shared machine's timings swing by 1.5x from one
-process to the next, which is why two builds are not compared in two processes.
+planes round them: the planes of benchmarks/bench_tv.py) and, for the TV, on their coefficient maps and on
+HexPlane's planes. Both builds get the same inputs and their outputs are compared (largest difference relative to
+the largest value). Round robin (old, new, old, new ...) so that load from other processes hits both alike; a shared
+machine's timings swing by 1.5x from one process to the next, which is why two builds are not compared in two
+processes.
 
 The other set is a folder holding the kernel files of the version to compare with, e.g.::
 
