@@ -18,7 +18,7 @@ from darenerf_plugin.data.dataparser import DataParserConfig
 from darenerf_plugin.data.scene import SceneInfo, default_scene_info
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.configs.checks import check_config
-from darenerf_plugin.errors import ConfigError, MethodSceneMismatch
+from darenerf_plugin.errors import ConfigError, MethodSceneMismatch, RunWarning
 
 TRAIN_PROG = "darenerf-train"
 
@@ -115,7 +115,10 @@ def build_config(method: str, argv: list[str]) -> TrainConfig:
         # the scene is inspected with the user's --dataparser.* flags, not the defaults: a flag such as
         # --dataparser.drop-cameras cam05 exists to get past a broken part of the dataset
         parser_cfg = dataparser_flags(pspec.config(data=data), argv)
-        scene: SceneInfo = parser_cfg.setup().scene_info()
+        with warnings.catch_warnings():
+            # the pipeline parses the same training split again and says each data warning then, once
+            warnings.simplefilter("ignore", RunWarning)
+            scene: SceneInfo = parser_cfg.setup().scene_info()
         if scene.kind not in spec.scene_kinds:
             alt = spec.alternatives.get(scene.kind)
             hint = f"; use {alt}" if alt else ""

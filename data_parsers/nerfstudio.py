@@ -178,6 +178,7 @@ class NerfstudioDataParser(DataParser):
             i = entries[has_time.index(False)][1]
             raise DataError(path, f"frames[{i}].time", "missing while other frames have a time")
 
+        _warn_shadowed_frame_values(meta, entries, path)
         c2ws, intr, dist, times, files, fields, masks = [], [], [], [], [], [], []
         for file, i, frame in entries:
             where = f"frames[{i}]"
@@ -250,11 +251,23 @@ class NerfstudioDataParser(DataParser):
         raw = np.stack(c2ws)
         c2w, transform = orient.orient_and_centre(raw, self.config.orientation_method, self.config.center_method)
         scale = orient.auto_scale(c2w) if self.config.auto_scale_poses else 1.0
-        if self.config.auto_scale_poses:
-            _warn_outlier_camera(c2w, fields, path, scale)
+        # on the poses as written (float64): centring in float32 would round the others onto one point
+        outlier = _outlier_camera(raw) if self.config.auto_scale_poses else None
         scale *= self.config.scale_factor
         c2w[:, :, 3] *= scale
         box, rule = self._box(transform, scale)
+        if outlier is not None:
+            far, ratio, median = outlier
+            where = f"{fields[far].split(' ', 1)[-1]}.transform_matrix"
+            said = (f"this camera is {ratio:.3g}x farther from the cameras' median position than the median camera; "
+                    "the auto scale fits the cameras to it")
+            box32 = box.astype(np.float32)
+            if not np.all(np.isfinite(box32)) or not np.all(box32[1] > box32[0]):
+                # the box the rest of the pipeline would refuse, named by its cause rather than by aabb_scale
+                raise DataError(path, where, f"{said}, which shrinks the scene box to nothing (a wrong pose? "
+                                             "--dataparser.no-auto-scale-poses keeps the file's scale)")
+            warnings.warn(f"{path} [{where}]: {said}, so the others lie within about {median * scale:.2g} of each "
+                          "other in the [-1, 1] box (a wrong pose?)", RunWarning, stacklevel=2)
         distortion = np.array(dist, dtype=np.float64)
         return _Frames(files=files, fields=fields, frames=frames, masks=masks or None, c2w=c2w,
                        intrinsics=intrinsics, distortion=distortion if np.any(distortion != 0) or fisheye else None,
@@ -419,6 +432,19 @@ class NerfstudioDataParser(DataParser):
                 "scene_box": box[self._box_mode()]}
 
 
+def _warn_shadowed_frame_values(meta: dict, entries: list[tuple[Path, int, dict]], path: Path) -> None:
+    """A frame's intrinsic or distortion value that differs from the top-level one is not used (nerfstudio reads
+    the top level whenever it has the key, and so do we): say so once, naming the first such frame, rather than
+    train silently with a value the file contradicts."""
+    shadowed = [(i, key, frame[key]) for _, i, frame in entries for key in INTRINSIC_KEYS + DISTORTION_KEYS
+                if key in meta and key in frame and frame[key] != meta[key]]
+    if shadowed:
+        i, key, value = shadowed[0]
+        more = f" (and {len(shadowed) - 1} more frame values)" if len(shadowed) > 1 else ""
+        warnings.warn(f"{path} [frames[{i}].{key}]: {repr(value)[:40]} differs from the top-level {key} "
+                      f"{meta[key]!r}, which is used, as nerfstudio does{more}", RunWarning, stacklevel=3)
+
+
 def _matrix(value: object, path: Path, field: str) -> np.ndarray:
     try:
         m = np.asarray(value, dtype=np.float64)
@@ -429,8 +455,13 @@ def _matrix(value: object, path: Path, field: str) -> np.ndarray:
     return m
 
 
+_NERFSTUDIO_KEYS = ("frames", "camera_model", "fl_x", "fl_y")
+"""Top-level keys of which any one makes a transforms.json nerfstudio's (its frames may then be what is wrong)."""
+
+
 def detect(folder: Path) -> bool:
-    """A nerfstudio folder holds transforms.json with a frames list."""
+    """A nerfstudio folder holds transforms.json with frames or camera intrinsics (a file whose frames list is
+    missing or malformed is still claimed, so that the parser names what is wrong with it)."""
     path = Path(folder) / "transforms.json"
     if not path.is_file():
         return False
@@ -438,7 +469,7 @@ def detect(folder: Path) -> bool:
         meta = _load_json(path)
     except DataError:
         return True  # claim it so that the parser reports what is wrong with the file
-    return isinstance(meta.get("frames"), list)
+    return any(key in meta for key in _NERFSTUDIO_KEYS)
 
 
 nerfstudio_dataparser = DataParserSpecification(
@@ -453,17 +484,19 @@ OUTLIER_RATIO = 10.0
 """A camera this many times farther from the centre than the median camera is worth a warning under auto scale."""
 
 
-def _warn_outlier_camera(c2w: np.ndarray, fields: list[str], path: Path, scale: float) -> None:
+def _outlier_camera(c2w: np.ndarray) -> tuple[int, float, float] | None:
     """nerfstudio's auto scale fits the farthest camera into [-1, 1]^3: one wrong pose far away crowds every other
-    camera (and the scene) into a corner of the grid, silently. Warn, naming the frame, as nerfstudio does not.
-    Distances are taken from the cameras' median position, which one outlier does not move."""
-    pos = c2w[:, :3, 3]
-    dist = np.linalg.norm(pos - np.median(pos, axis=0), axis=1)
+    camera (and the scene) into a corner of the grid, silently. (index, distance / median distance, median distance)
+    of a camera over OUTLIER_RATIO times farther from the cameras' median position than the median camera, else
+    None. Distances are taken from the cameras' median position, which one outlier does not move, in float64 and
+    so that a wrong pose of 1e30 or 1e308 overflows nothing."""
+    pos = np.asarray(c2w[:, :3, 3], dtype=np.float64)
+    half = pos / 2 - np.median(pos, axis=0) / 2  # halved: a difference of two poses of 1e308 stays finite
+    big = np.abs(half).max(axis=1)
+    # each row's norm in units of its own largest coordinate: no square overflows (1e308) or underflows (1e-308)
+    dist = big * np.linalg.norm(half / np.where(big > 0, big, 1.0)[:, None], axis=1)
     median = float(np.median(dist))
     far = int(np.argmax(dist))
     if len(dist) < 3 or median <= 0 or dist[far] <= OUTLIER_RATIO * median:
-        return
-    warnings.warn(f"{path} [{fields[far].split(' ', 1)[-1]}.transform_matrix]: this camera is "
-                  f"{dist[far] / median:.0f}x farther from the cameras' median position than the median camera; the "
-                  f"auto scale fits the cameras to it, so the others lie within about {median * scale:.2g} of each "
-                  "other in the [-1, 1] box (a wrong pose?)", RunWarning, stacklevel=3)
+        return None
+    return far, float(dist[far] / median), 2 * median

@@ -22,7 +22,7 @@ from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataparserOutputs
 from darenerf_plugin.data.images import SubsetSource
 from darenerf_plugin.data.samplers import PixelSamplerConfig, SamplerContext, UniformPixelSamplerConfig, sampler_choices
-from darenerf_plugin.errors import ConfigError, RunWarning
+from darenerf_plugin.errors import ConfigError, DataError, RunWarning
 from darenerf_plugin.kernels.rays import ndc_rays, pixel_rays, ray_box_intersect
 
 Background = Literal["auto", "white", "black", "random", "none"]
@@ -297,7 +297,9 @@ class DataManager:
             keep.append(hit.nonzero()[:, 0] + i * h * w)
         cand = torch.cat(keep)
         if len(cand) == 0:
-            raise ConfigError("no training ray hits the scene box; check the scene box and near/far of the dataset")
+            corners = [[float(f"{v:.3g}") for v in row] for row in self.plan.box]
+            raise DataError(*self.train.where("scene_box"), f"no training ray meets the scene box {corners} between "
+                            f"near {self.plan.near:g} and far {self.plan.far:g}; check the box and near/far")
         self.notes.append(("ray filter", "rays that miss the box dropped", f"{len(cand)} of {n * h * w} training rays hit it"))
         return cand
 

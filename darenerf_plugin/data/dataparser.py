@@ -86,7 +86,8 @@ class DataparserOutputs:
             raise ValueError(f"scene_box must be (2, 3), got {tuple(self.scene_box.shape)}")
         self.check()
 
-    def _where(self, key: str, i: int | None = None) -> tuple[Path, str]:
+    def where(self, key: str, i: int | None = None) -> tuple[Path, str]:
+        """(file, field) of the dataset that holds ``key`` (for camera i), for an error that names them."""
         default = {"c2w": "camera {i} pose", "focal": "camera {i} focal length",
                    "principal_point": "camera {i} principal point", "times": "camera {i} time",
                    "near_far": "near/far", "scene_box": "scene box"}[key]
@@ -99,7 +100,7 @@ class DataparserOutputs:
     def check(self) -> None:
         """Refuse geometry that can only produce NaN or infinite rays (see the class docstring)."""
         if len(self.cameras) == 0:
-            raise DataError(*self._where("c2w"), f"the {self.split} split has no images")
+            raise DataError(*self.where("c2w"), f"the {self.split} split has no images")
         cams = self.cameras
 
         def first_bad(ok: Tensor) -> int | None:
@@ -119,19 +120,19 @@ class DataparserOutputs:
         for key, ok, problem in checks:
             i = first_bad(ok)
             if i is not None:
-                path, name = self._where(key, i)
+                path, name = self.where(key, i)
                 raise DataError(path, name, f"{problem} (image {self.image_names[i]})")
         box = self.scene_box
         if not bool(torch.isfinite(box).all()) or not bool((box[0] < box[1]).all()):
-            raise DataError(*self._where("scene_box"), f"gives a scene box {box.tolist()} that is not finite with "
+            raise DataError(*self.where("scene_box"), f"gives a scene box {box.tolist()} that is not finite with "
                                                         f"min < max (a near bound too close to 0?)")
         if not (math.isfinite(self.near) and math.isfinite(self.far) and 0 <= self.near < self.far):
-            raise DataError(*self._where("near_far"), f"need finite 0 <= near < far, got {self.near}, {self.far}")
+            raise DataError(*self.where("near_far"), f"need finite 0 <= near < far, got {self.near}, {self.far}")
         if self.ndc_focal is not None and not (math.isfinite(self.ndc_focal) and self.ndc_focal > 0):
-            raise DataError(*self._where("focal", 0), f"NDC focal length {self.ndc_focal} is not positive and finite")
+            raise DataError(*self.where("focal", 0), f"NDC focal length {self.ndc_focal} is not positive and finite")
         if self.ndc_box is not None and not (bool(torch.isfinite(self.ndc_box).all())
                                              and bool((self.ndc_box[0] < self.ndc_box[1]).all())):
-            raise DataError(*self._where("scene_box"), f"NDC box {self.ndc_box.tolist()} needs finite min < max")
+            raise DataError(*self.where("scene_box"), f"NDC box {self.ndc_box.tolist()} needs finite min < max")
 
     @property
     def dynamic(self) -> bool:
@@ -156,7 +157,7 @@ def check_splits(train: DataparserOutputs, other: DataparserOutputs) -> None:
     """Refuse an evaluation split that does not fit the training split (checked before the first step)."""
     if train.dynamic != other.dynamic:
         has, lacks = (train, other) if train.dynamic else (other, train)
-        path, name = lacks._where("times", 0)
+        path, name = lacks.where("times", 0)
         raise DataError(path, name, f"the {lacks.split} split has no times but the {has.split} split has: a "
                                     f"dynamic scene needs a time on every image of every split")
     if train.images.channels != other.images.channels:

@@ -91,8 +91,8 @@ def load_poses_bounds(path: Path, expected_rows: int) -> tuple[np.ndarray, np.nd
     if arr.ndim != 2 or arr.shape[1] != 17:
         raise DataError(path, "shape", f"expected an N x 17 array ([3x5 pose | near, far] per row), "
                                        f"got shape {arr.shape}")
-    if not np.issubdtype(arr.dtype, np.number):
-        raise DataError(path, "dtype", f"expected numbers, got {arr.dtype}")
+    if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+        raise DataError(path, "dtype", f"expected real numbers, got {arr.dtype}")
     if arr.shape[0] != expected_rows:
         what = "images" if expected_rows != 1 else "image"
         raise DataError(path, "rows", f"has {arr.shape[0]} rows but the folder has {expected_rows} {what} "
@@ -102,6 +102,8 @@ def load_poses_bounds(path: Path, expected_rows: int) -> tuple[np.ndarray, np.nd
         check_rigid(c2w[i], path, f"row {i} pose")
         if not np.all(np.isfinite(hwf[i])) or np.any(hwf[i] <= 0):
             raise DataError(path, f"row {i} hwf", f"H, W, focal must be positive, got {hwf[i].tolist()}")
+        if np.any(hwf[i, :2] < 1):
+            raise DataError(path, f"row {i} hwf", f"H, W must be at least one pixel, got {hwf[i, :2].tolist()}")
         if not np.all(np.isfinite(bounds[i])) or not 0 < bounds[i, 0] < bounds[i, 1]:
             raise DataError(path, f"row {i} near/far", f"need 0 < near < far, got {bounds[i].tolist()}")
     return c2w, hwf, bounds
@@ -155,6 +157,22 @@ class ForwardFacingNormalization:
 
     transform: np.ndarray
     scale: float
+
+
+MAX_SCALED_EXTENT = 1e15
+"""Largest coordinate the forward-facing normalisation may produce: its squares (ray-box tests, norms, NDC) stay
+finite in float32, whose range ends at 3.4e38."""
+
+
+def unscalable_bound(c2w: np.ndarray, bounds: np.ndarray, bd_factor: float) -> int | None:
+    """The row of the nearest bound when :func:`normalize_forward_facing`'s scale ``1 / (near * bd_factor)`` would
+    carry a camera position or a far bound past :data:`MAX_SCALED_EXTENT` (a near bound of 1e-300 next to
+    translations of order 1 overflows every norm after it), else None."""
+    near = float(np.min(bounds))
+    extent = max(float(np.abs(np.asarray(c2w)[:, :, 3]).max()), float(np.max(bounds)))
+    if near > 0 and extent / MAX_SCALED_EXTENT < near * bd_factor:
+        return None
+    return int(np.argmin(np.asarray(bounds)[:, 0]))
 
 
 def normalize_forward_facing(

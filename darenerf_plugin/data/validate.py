@@ -21,7 +21,11 @@ def check_rigid(m: np.ndarray, path: Path, field: str, tol: float = 1e-3) -> Non
         raise DataError(path, field, "holds NaN or infinity")
     if m.shape == (4, 4) and not np.allclose(m[3], [0, 0, 0, 1], atol=tol):
         raise DataError(path, field, f"last row must be [0, 0, 0, 1], got {m[3].tolist()}")
-    r = m[:3, :3]
+    r = np.asarray(m[:3, :3], dtype=np.float64)
+    big = float(np.abs(r).max())
+    if big > 1 + tol:  # before R^T R, which would overflow for such entries
+        raise DataError(path, field, f"not a rigid motion: rotation part is not orthonormal (an entry of "
+                                     f"magnitude {big:.3g}; a rotation's are at most 1)")
     err = np.abs(r.T @ r - np.eye(3)).max()
     if err > tol:
         raise DataError(path, field, f"not a rigid motion: rotation part is not orthonormal (|R^T R - I| = {err:.3g})")
