@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from darenerf_plugin.data.colmap_files import check_binary_model, diagnose_text_model, layout_files
+from darenerf_plugin.data.colmap_files import check_binary_model, diagnose_model, layout_files
 from darenerf_plugin.data.poses import colmap_to_opengl_c2w
 from darenerf_plugin.errors import DataError
 
@@ -91,7 +91,7 @@ def diagnose_refusal(model_dir: Path, ext: str, files: dict[str, Path]) -> DataE
         layout = layout_files(model_dir, ext)  # rigs without frames or frames without rigs
     except DataError as exc:
         return exc
-    return diagnose_text_model({**files, **layout}) if ext == "txt" else None
+    return diagnose_model({**files, **layout}, ext)
 
 
 def read_colmap_model(model_dir: Path) -> ColmapModel:

@@ -1,4 +1,5 @@
-"""Checks of a COLMAP model's files that pycolmap does not make, each a DataError naming the file and the field.
+"""Checks of a COLMAP model's binary files that pycolmap does not make, and the records of a model that pycolmap
+refused, each problem a DataError naming the file and the field.
 
 Binary files are walked record by record before pycolmap sees them: COLMAP trusts every count and length field
 (number of cameras, images, points, 2D points per image, track length, sensors per rig, data ids per frame) and
@@ -6,22 +7,22 @@ keeps reading past the end of the file, so one damaged field makes it allocate g
 fails with ``std::bad_alloc``. The walk reads only the fixed-size headers and skips the payloads, so it costs
 about half a second per million points.
 
-Text files cannot make COLMAP allocate more than the file holds, so they are left to pycolmap; when it refuses
-one, :func:`diagnose_text_model` finds the line at fault (pycolmap's own message names neither file nor line).
-Rigs and frames (COLMAP >= 3.12) are checked too, with the references between the files that COLMAP checks: a
-rig's cameras in cameras.txt, a frame's rig in rigs.txt and its sensors in that rig, each image in one frame.
+Once pycolmap has refused a model, :func:`diagnose_model` reads its records (binary here, text in
+:mod:`darenerf_plugin.data.colmap_text`) and checks the references between the files that COLMAP checks
+(:mod:`darenerf_plugin.data.colmap_model_refs`): pycolmap's own message names neither the file nor the record.
 
-The layouts (little-endian, no padding) follow COLMAP's ``reconstruction_io_binary.cc`` / ``_text.cc``.
+The layouts (little-endian, no padding) follow COLMAP's ``reconstruction_io_binary.cc``.
 """
 
 from __future__ import annotations
 
 import functools
 import mmap
-import re
 import struct
 from pathlib import Path
 
+from darenerf_plugin.data.colmap_model_refs import (At, CameraRecord, FrameRecord, ImageRecord, ModelReader,
+                                                    PointRecord, RigRecord, Sensor, diagnose)
 from darenerf_plugin.errors import DataError
 
 _U32 = struct.Struct("<I")
@@ -165,219 +166,107 @@ def check_binary_model(model_dir: Path) -> None:
                 walk(buf, path)
 
 
-# ------------------------------------------------------------------------------------------------ text files
-_INT = re.compile(r"[+-]?\d+")
-# what C++ stream extraction reads as a double: decimal digits with an optional exponent (no nan, no inf)
-_FLOAT = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
+# ------------------------------------------------------------------------------------------ binary records
+# COLMAP's SensorType enum as the binary files store it (INVALID = -1)
+_SENSOR_TYPE_NAMES = {0: "CAMERA", 1: "IMU"}
+_NO_POINT3D = 2**64 - 1  # kInvalidPoint3DId: a 2D point without a 3D point (-1 in the text format)
+_D = 8  # a double
 
 
-def _problem(token: str, kind: str) -> str | None:
-    """Why ``token`` is not a value of ``kind`` ("int" or "float"), or None."""
-    if kind == "int":
-        return None if _INT.fullmatch(token) else f"{token!r} is not an integer"
-    return None if _FLOAT.fullmatch(token) else f"{token!r} is not a decimal number"
+def _mapped(path: Path, read) -> list:  # noqa: ANN001 - read(buf) -> records
+    with open(path, "rb") as f:
+        if path.stat().st_size == 0:
+            return read(b"")
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+            return read(buf)
 
 
-def _check_fields(tokens: list[str], names: tuple[str, ...], kinds: str, where: str, path: Path) -> None:
-    """Tokens against names with kinds ("i" int, "f" float, "s" any), the first bad one naming its column."""
-    if len(tokens) < len(names):
-        raise DataError(path, where, f"{len(tokens)} values, expected at least {len(names)} ({' '.join(names)})")
-    for token, name, kind in zip(tokens, names, kinds):
-        problem = None if kind == "s" else _problem(token, "int" if kind == "i" else "float")
-        if problem:
-            raise DataError(path, f"{where}, {name}", problem)
+def _binary_sensor(buf: mmap.mmap | bytes, off: int, path: Path, where: At, field: str) -> Sensor:
+    kind, sensor_id = _I32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + 4)[0]
+    if kind not in _SENSOR_TYPE_NAMES:
+        raise DataError(path, where.field(field), f"unknown sensor type {kind} (expected 0 = CAMERA or 1 = IMU)")
+    return _SENSOR_TYPE_NAMES[kind], sensor_id
 
 
-def _lines(text: str) -> list[str]:
-    """The lines as COLMAP's getline sees them: split at newlines only (a damaged file may hold other line breaks
-    that would shift the numbers), with no empty line after a final newline."""
-    lines = text.split("\n")
-    return lines[:-1] if lines[-1] == "" else lines
+def read_cameras_binary(path: Path) -> list[CameraRecord]:
+    counts = camera_param_counts()
+
+    def read(buf):  # noqa: ANN001, ANN202
+        out, off = [], 8
+        for i in range(_count(buf, path, "num_cameras", "cameras", 0)):
+            out.append(CameraRecord(At(f"cameras[{i}]", binary=True), _U32.unpack_from(buf, off)[0]))
+            off += _CAMERA + _D * counts[_I32.unpack_from(buf, off + 4)[0]]
+        return out
+    return _mapped(path, read)
 
 
-def _data_lines(text: str) -> list[tuple[int, str]]:
-    """(1-based line number, stripped line) of every line that is neither blank nor a comment."""
-    return [(k + 1, s) for k, line in enumerate(_lines(text)) if (s := line.strip()) and not s.startswith("#")]
+def read_rigs_binary(path: Path) -> list[RigRecord]:
+    def read(buf):  # noqa: ANN001, ANN202
+        out, off = [], 8
+        for i in range(_count(buf, path, "num_rigs", "rigs", 0)):
+            at = At(f"rigs[{i}]", binary=True)
+            rig_id, n = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + 4)[0]
+            off += _RIG
+            sensors = []
+            if n:
+                sensors.append(_binary_sensor(buf, off, path, at, "REF_SENSOR_TYPE"))
+                off += _REF_SENSOR
+            for _ in range(max(n - 1, 0)):
+                sensors.append(_binary_sensor(buf, off, path, at, "SENSOR_TYPE"))
+                off += _SENSOR + (_SENSOR_POSE if buf[off + _SENSOR - 1] else 0)
+            out.append(RigRecord(at, rig_id, sensors))
+        return out
+    return _mapped(path, read)
 
 
-def check_cameras_text(text: str, path: Path) -> set[int]:
-    """Every camera line well formed, with the parameter count of its model; returns the camera ids."""
-    models = camera_model_names()
-    ids = set()
-    for n, line in _data_lines(text):
-        tokens = line.split()
-        _check_fields(tokens, ("CAMERA_ID", "MODEL", "WIDTH", "HEIGHT"), "isii", f"line {n}", path)
-        if tokens[1] not in models:
-            raise DataError(path, f"line {n}, MODEL", f"unknown camera model {tokens[1]!r}")
-        params = tokens[4:]
-        if len(params) != models[tokens[1]]:
-            raise DataError(path, f"line {n}, PARAMS", f"{tokens[1]} needs {models[tokens[1]]} parameters, the line "
-                                                       f"has {len(params)}")
-        for token in params:
-            if problem := _problem(token, "float"):
-                raise DataError(path, f"line {n}, PARAMS", problem)
-        if int(tokens[0]) in ids:
-            raise DataError(path, f"line {n}, CAMERA_ID", f"camera {tokens[0]} is listed twice")
-        ids.add(int(tokens[0]))
-    return ids
+def read_frames_binary(path: Path) -> list[FrameRecord]:
+    def read(buf):  # noqa: ANN001, ANN202
+        out, off = [], 8
+        for i in range(_count(buf, path, "num_frames", "frames", 0)):
+            at = At(f"frames[{i}]", binary=True)
+            frame_id, rig_id = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + 4)[0]
+            n = _U32.unpack_from(buf, off + _FRAME - 4)[0]
+            off += _FRAME
+            data = []
+            for _ in range(n):
+                data.append((_binary_sensor(buf, off, path, at, "SENSOR_TYPE"), _U64.unpack_from(buf, off + 8)[0]))
+                off += _DATA_ID
+            out.append(FrameRecord(at, frame_id, rig_id, data))
+        return out
+    return _mapped(path, read)
 
 
-def check_images_text(text: str, path: Path, camera_ids: set[int]) -> dict[int, list[int]]:
-    """Image lines in pairs (pose line, then the 2D points line, which may be empty); returns each image's
-    POINT3D_IDs, one per 2D point."""
-    lines = _lines(text)
-    ids: dict[int, list[int]] = {}
-    k = 0
-    while k < len(lines):
-        line = lines[k].strip()
-        k += 1
-        if not line or line.startswith("#"):
-            continue
-        tokens = line.split()
-        _check_fields(tokens, ("IMAGE_ID", "QW", "QX", "QY", "QZ", "TX", "TY", "TZ", "CAMERA_ID", "NAME"),
-                      "ifffffffis", f"line {k}", path)
-        if int(tokens[8]) not in camera_ids:
-            raise DataError(path, f"line {k}, CAMERA_ID", f"camera {tokens[8]} is not in cameras.txt")
-        if int(tokens[0]) in ids:
-            raise DataError(path, f"line {k}, IMAGE_ID", f"image {tokens[0]} is listed twice")
-        image = ids.setdefault(int(tokens[0]), [])
-        if k == len(lines):  # COLMAP drops an image whose 2D points line is missing
-            raise DataError(path, f"line {k}, POINTS2D", "the file ends before the image's 2D points line (which "
-                                                         "may be blank, but must be there)")
-        points = lines[k].split()  # the next line, blank or not, holds the image's 2D points
-        k += 1
-        if len(points) % 3:
-            raise DataError(path, f"line {k}, POINTS2D", f"{len(points)} values, not triples (X Y POINT3D_ID)")
-        for j, token in enumerate(points):
-            if problem := _problem(token, "int" if j % 3 == 2 else "float"):
-                raise DataError(path, f"line {k}, POINTS2D", problem)
-        image.extend(int(token) for token in points[2::3])
-    return ids
+def read_images_binary(path: Path) -> list[ImageRecord]:
+    def read(buf):  # noqa: ANN001, ANN202
+        out, off = [], 8
+        for i in range(_count(buf, path, "num_images", "images", 0)):
+            image_id, camera_id = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + _IMAGE - 4)[0]
+            off = buf.find(b"\0", off + _IMAGE) + 1
+            n = _U64.unpack_from(buf, off)[0]
+            ids = [_U64.unpack_from(buf, off + 8 + k * _POINT2D + 2 * _D)[0] for k in range(n)]
+            off += 8 + n * _POINT2D
+            out.append(ImageRecord(At(f"images[{i}]", binary=True), image_id, camera_id,
+                                   [-1 if p == _NO_POINT3D else p for p in ids]))
+        return out
+    return _mapped(path, read)
 
 
-def check_points3d_text(text: str, path: Path, images: dict[int, list[int]]) -> None:
-    """Every point line, and its track against images.txt: each (IMAGE_ID, POINT2D_IDX) names a 2D point of that
-    image whose POINT3D_ID is this point (COLMAP checks both)."""
-    ids = set()
-    for n, line in _data_lines(text):
-        tokens = line.split()
-        _check_fields(tokens, ("POINT3D_ID", "X", "Y", "Z", "R", "G", "B", "ERROR"), "ifffiiif", f"line {n}", path)
-        point = int(tokens[0])
-        if point in ids:
-            raise DataError(path, f"line {n}, POINT3D_ID", f"point {point} is listed twice")
-        ids.add(point)
-        track = tokens[8:]
-        if len(track) % 2:
-            raise DataError(path, f"line {n}, TRACK", f"{len(track)} values, not pairs (IMAGE_ID POINT2D_IDX)")
-        for token in track:
-            if problem := _problem(token, "int"):
-                raise DataError(path, f"line {n}, TRACK", problem)
-        for image, index in zip(map(int, track[0::2]), map(int, track[1::2])):
-            if image not in images:
-                raise DataError(path, f"line {n}, TRACK", f"image {image} is not in images.txt")
-            if not 0 <= index < len(images[image]):
-                raise DataError(path, f"line {n}, TRACK", f"image {image} has {len(images[image])} 2D points, no "
-                                                          f"index {index}")
-            if images[image][index] != point:
-                raise DataError(path, f"line {n}, TRACK", f"2D point {index} of image {image} belongs to point "
-                                                          f"{images[image][index]} in images.txt, not to {point}")
+def read_points_binary(path: Path) -> list[PointRecord]:
+    def read(buf):  # noqa: ANN001, ANN202
+        out, off = [], 8
+        for i in range(_count(buf, path, "num_points3D", "points", 0)):
+            point_id, n = _U64.unpack_from(buf, off)[0], _U64.unpack_from(buf, off + _POINT - 8)[0]
+            off += _POINT
+            track = [(_U32.unpack_from(buf, off + k * _TRACK_ELEMENT)[0],
+                      _U32.unpack_from(buf, off + k * _TRACK_ELEMENT + 4)[0]) for k in range(n)]
+            off += n * _TRACK_ELEMENT
+            out.append(PointRecord(At(f"points3D[{i}]", binary=True), point_id, track))
+        return out
+    return _mapped(path, read)
 
 
-# the sensor types COLMAP's text reader accepts in a rig or a frame (INVALID parses, then fails a check)
-_SENSOR_TYPES = ("CAMERA", "IMU")
-_POSE = ("QW", "QX", "QY", "QZ", "TX", "TY", "TZ")
-
-
-def _sensor(tokens: list[str], at: int, names: tuple[str, str], where: str, path: Path) -> tuple[str, int]:
-    """The (type, id) pair at ``tokens[at:at + 2]``: a known sensor type and an integer id."""
-    if tokens[at] not in _SENSOR_TYPES:
-        raise DataError(path, f"{where}, {names[0]}", f"unknown sensor type {tokens[at]!r} (expected "
-                                                      f"{' or '.join(_SENSOR_TYPES)})")
-    if problem := _problem(tokens[at + 1], "int"):
-        raise DataError(path, f"{where}, {names[1]}", problem)
-    return tokens[at], int(tokens[at + 1])
-
-
-def _ends_within(tokens: list[str], at: int, need: int, what: str, where: str, path: Path) -> None:
-    if len(tokens) < at + need:
-        raise DataError(path, where, f"the line ends within {what} ({len(tokens)} values)")
-
-
-def check_rigs_text(text: str, path: Path, camera_ids: set[int]) -> dict[int, set[tuple[str, int]]]:
-    """Every rig line: RIG_ID NUM_SENSORS, the reference sensor (type, id), then per further sensor (type, id,
-    HAS_POSE and, when it is not 0, the seven values of sensor_from_rig); a camera sensor must be in cameras.txt.
-    Returns each rig's sensors."""
-    rigs: dict[int, set[tuple[str, int]]] = {}
-    for n, line in _data_lines(text):
-        tokens = line.split()
-        where = f"line {n}"
-        _check_fields(tokens, ("RIG_ID", "NUM_SENSORS"), "ii", where, path)
-        rig_id, count = int(tokens[0]), int(tokens[1])
-        if count < 0:
-            raise DataError(path, f"{where}, NUM_SENSORS", f"{count} is negative")
-        if rig_id in rigs:
-            raise DataError(path, f"{where}, RIG_ID", f"rig {rig_id} is listed twice")
-        sensors: set[tuple[str, int]] = set()
-        at = 2
-        for k in range(count):
-            what = f"sensor {k + 1} of NUM_SENSORS {count} (SENSOR_TYPE SENSOR_ID" + (")" if k == 0 else
-                                                                                     " HAS_POSE)")
-            _ends_within(tokens, at, 2 if k == 0 else 3, what, f"{where}, SENSORS", path)
-            names = ("REF_SENSOR_TYPE", "REF_SENSOR_ID") if k == 0 else ("SENSOR_TYPE", "SENSOR_ID")
-            sensor = _sensor(tokens, at, names, where, path)
-            at += 2
-            if k > 0:
-                if problem := _problem(tokens[at], "int"):
-                    raise DataError(path, f"{where}, HAS_POSE", problem)
-                at += 1
-                if int(tokens[at - 1]):  # COLMAP reads any non-zero integer as "has a pose"
-                    _ends_within(tokens, at, 7, f"the pose of sensor {k + 1} ({' '.join(_POSE)})",
-                                 f"{where}, SENSORS", path)
-                    _check_fields(tokens[at:at + 7], _POSE, "fffffff", where, path)
-                    at += 7
-            if sensor in sensors:
-                raise DataError(path, f"{where}, SENSORS", f"sensor ({sensor[0]}, {sensor[1]}) is listed twice")
-            if sensor[0] == "CAMERA" and sensor[1] not in camera_ids:
-                raise DataError(path, f"{where}, SENSORS", f"camera {sensor[1]} is not in cameras.txt")
-            sensors.add(sensor)
-        rigs[rig_id] = sensors
-    return rigs
-
-
-def check_frames_text(text: str, path: Path, rigs: dict[int, set[tuple[str, int]]]) -> dict[int, int]:
-    """Every frame line: FRAME_ID RIG_ID, rig_from_world (7 values), NUM_DATA_IDS, then per data id (type, sensor
-    id, data id), the sensor one of the rig's; no image in two frames. Returns image id -> frame id."""
-    frames: set[int] = set()
-    image_frame: dict[int, int] = {}
-    for n, line in _data_lines(text):
-        tokens = line.split()
-        where = f"line {n}"
-        _check_fields(tokens, ("FRAME_ID", "RIG_ID", *_POSE, "NUM_DATA_IDS"), "ii" + "f" * 7 + "i", where, path)
-        frame_id, rig_id, count = int(tokens[0]), int(tokens[1]), int(tokens[9])
-        if frame_id in frames:
-            raise DataError(path, f"{where}, FRAME_ID", f"frame {frame_id} is listed twice")
-        frames.add(frame_id)
-        if rig_id not in rigs:
-            raise DataError(path, f"{where}, RIG_ID", f"rig {rig_id} is not in rigs.txt")
-        if count < 0:
-            raise DataError(path, f"{where}, NUM_DATA_IDS", f"{count} is negative")
-        for k in range(count):
-            at = 10 + 3 * k
-            _ends_within(tokens, at, 3, f"data id {k + 1} of NUM_DATA_IDS {count} (SENSOR_TYPE SENSOR_ID DATA_ID)",
-                         f"{where}, DATA_IDS", path)
-            sensor = _sensor(tokens, at, ("SENSOR_TYPE", "SENSOR_ID"), where, path)
-            if problem := _problem(tokens[at + 2], "int"):
-                raise DataError(path, f"{where}, DATA_ID", problem)
-            if sensor not in rigs[rig_id]:
-                raise DataError(path, f"{where}, DATA_IDS", f"sensor ({sensor[0]}, {sensor[1]}) is not one of rig "
-                                                            f"{rig_id}'s in rigs.txt")
-            if sensor[0] == "CAMERA":
-                image = int(tokens[at + 2])
-                if image in image_frame:
-                    raise DataError(path, f"{where}, DATA_IDS", f"image {image} is in frame {image_frame[image]} "
-                                                                f"too")
-                image_frame[image] = frame_id
-    return image_frame
+BINARY_READER = ModelReader(cameras=read_cameras_binary, rigs=read_rigs_binary, frames=read_frames_binary,
+                            images=read_images_binary, points=read_points_binary)
 
 
 def layout_files(model_dir: Path, ext: str) -> dict[str, Path]:
@@ -392,25 +281,13 @@ def layout_files(model_dir: Path, ext: str) -> dict[str, Path]:
     return found if present else {}
 
 
-def diagnose_text_model(files: dict[str, Path]) -> DataError | None:
-    """After pycolmap refused a text model: the first malformed line of cameras.txt, rigs.txt, frames.txt,
-    images.txt or points3D.txt (read in COLMAP's order, with the ids each file refers to), or None when these
-    checks find nothing. ``files`` holds rigs and frames for the 4.x layout."""
-    def text(name: str) -> str:
-        return files[name].read_text(encoding="utf-8", errors="replace")
+def diagnose_model(files: dict[str, Path], ext: str) -> DataError | None:
+    """After pycolmap refused a model: the first malformed record or broken reference in its files (text: the line
+    and column; binary, whose counts and lengths :func:`check_binary_model` has checked: the record and field), or
+    None when these checks find nothing. ``files`` holds rigs and frames for the 4.x layout."""
+    from darenerf_plugin.data.colmap_text import TEXT_READER
 
     try:
-        cameras = check_cameras_text(text("cameras"), files["cameras"])
-        image_frame = None
-        if "rigs" in files:
-            rigs = check_rigs_text(text("rigs"), files["rigs"], cameras)
-            image_frame = check_frames_text(text("frames"), files["frames"], rigs)
-        images = check_images_text(text("images"), files["images"], cameras)
-        if image_frame is not None and (orphans := sorted(images.keys() - image_frame.keys())):
-            raise DataError(files["frames"], "DATA_IDS", f"image {orphans[0]} of images.txt is in no frame"
-                                                         + (f" ({len(orphans)} images are not)" if len(orphans) > 1
-                                                            else ""))
-        check_points3d_text(text("points3D"), files["points3D"], images)
-    except DataError as exc:
-        return exc
-    return None
+        return diagnose(files, TEXT_READER if ext == "txt" else BINARY_READER)
+    except (struct.error, KeyError, IndexError):  # a binary file the walk passed and the reader cannot: say nothing
+        return None

@@ -157,6 +157,83 @@ def test_damaged_model_file_at_the_cli(model, tmp_path, cli):
     assert tree(out) == []
 
 
+def _frame_offset(model: Path, k: int) -> int:
+    """Byte offset of frame k's record in frames.bin (the records are 68 bytes plus 16 per data id)."""
+    buf, off = (model / "frames.bin").read_bytes(), 8
+    for _ in range(k):
+        off += 68 + 16 * struct.unpack_from("<I", buf, off + 64)[0]
+    return off
+
+
+def _image_offset(model: Path, k: int) -> int:
+    buf, off = (model / "images.bin").read_bytes(), 8
+    for _ in range(k):
+        off = buf.index(b"\0", off + 64) + 1
+        off += 8 + 24 * struct.unpack_from("<Q", buf, off)[0]
+    return off
+
+
+@pytest.mark.parametrize(("stem", "damage", "where", "problem"), [
+    ("frames", lambda m: _poke(m / "frames.bin", _frame_offset(m, 2) + 4, "<I", 7),
+     "frames[2].rig_id", "rig 7 is not in rigs.bin"),
+    ("frames", lambda m: _poke(m / "frames.bin", _frame_offset(m, 1) + 68 + 4, "<I", 5),
+     "frames[1].data_ids", "sensor (CAMERA, 5) is not one of rig 1's in rigs.bin"),
+    ("frames", lambda m: _poke(m / "frames.bin", _frame_offset(m, 3) + 68 + 8, "<Q", 1),
+     "frames[3].data_ids", "image 1 is in frame 1 too"),
+    ("frames", lambda m: _poke(m / "frames.bin", _frame_offset(m, 0), "<I", 2),
+     "frames[1].frame_id", "frame 2 is listed twice"),
+    ("images", lambda m: _poke(m / "images.bin", _image_offset(m, 4) + 60, "<I", 9),
+     "images[4].camera_id", "camera 9 is not in cameras.bin"),
+    ("rigs", lambda m: _poke(m / "rigs.bin", 8 + 8, "<i", 3),
+     "rigs[0].ref_sensor_type", "unknown sensor type 3 (expected 0 = CAMERA or 1 = IMU)"),
+    ("points3D", lambda m: _poke(m / "points3D.bin", 8 + 51, "<I", 77),
+     "points3D[0].track", "image 77 is not in images.bin"),
+])
+def test_damaged_id_field_of_a_binary_model_is_named_by_record_and_field(model, stem, damage, where, problem):
+    """The walk passes these (every count and length fits); pycolmap refuses them naming neither file nor record
+    ("Rig with ID 7 does not exist", "Check failed: rig.HasSensor(...)"); the diagnosis names both."""
+    damage(model)
+    check_binary_model(model)
+    assert _error(model) == f"{model / f'{stem}.bin'} [{where}]: {problem}"
+
+
+def test_every_byte_edit_of_a_binary_model_pycolmap_refuses_is_named(model, tmp_path):
+    """Random edits of one byte (a bit flipped, a byte replaced) or of four (a small or huge id written) in each
+    binary file: whatever the walk passes and pycolmap refuses, the diagnosis names a file and a record of it."""
+    import random
+    import shutil
+
+    from darenerf_plugin.data.colmap import diagnose_refusal, model_files
+
+    rng = random.Random(0)
+    refused = 0
+    for trial in range(150):
+        work = tmp_path / f"m{trial}"
+        shutil.copytree(model, work)
+        path = work / f"{('cameras', 'rigs', 'frames', 'images', 'points3D')[trial % 5]}.bin"
+        data = bytearray(path.read_bytes())
+        at, op = rng.randrange(8, len(data)), rng.randrange(3)
+        if op == 0:
+            data[at] ^= 1 << rng.randrange(8)
+        elif op == 1:
+            data[at] = rng.randrange(256)
+        else:
+            data[at:at + 4] = struct.pack("<I", rng.choice([0, 1, 2, 99, 2**31]))[:len(data) - at]
+        path.write_bytes(bytes(data))
+        try:
+            check_binary_model(work)
+        except DataError:
+            continue
+        try:
+            pycolmap.Reconstruction().read_binary(str(work))
+            continue
+        except Exception:  # noqa: BLE001 - any refusal
+            refused += 1
+        found = diagnose_refusal(work, *model_files(work))
+        assert found is not None and str(found).startswith(str(work / "")), (path.name, at, op)
+    assert refused >= 40  # the edits are often refused: the check exercises the diagnosis
+
+
 # ------------------------------------------------------------------------------------------------ text models
 def _line_of(path: Path, start: str) -> int:
     """1-based number of the first line of ``path`` that starts with ``start``."""
