@@ -19,7 +19,9 @@ from __future__ import annotations
 import functools
 import mmap
 import struct
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from darenerf_plugin.data.colmap_model_refs import (At, CameraRecord, FrameRecord, ImageRecord, ModelReader,
                                                     PointRecord, RigRecord, Sensor, diagnose)
@@ -37,6 +39,8 @@ _RIG, _CAMERA, _FRAME, _IMAGE, _POINT = 8, 24, 68, 64, 51
 _REF_SENSOR, _SENSOR, _SENSOR_POSE = 8, 9, 56  # (type i32, id u32); (type, id, has_pose u8); 7 doubles
 _DATA_ID, _POINT2D, _TRACK_ELEMENT = 16, 24, 8  # (type i32, id u32, data id u64); (x, y, point3D id); (2 x u32)
 _MIN_NAME = 1  # the NUL of an empty name
+T = TypeVar("T")
+Buffer = mmap.mmap | bytes  # a mapped file, or b"" for an empty one
 
 
 @functools.lru_cache(maxsize=1)
@@ -62,7 +66,7 @@ def camera_model_names() -> dict[str, int]:
 
 
 # ------------------------------------------------------------------------------------------------ binary files
-def _count(buf: mmap.mmap | bytes, path: Path, field: str, noun: str, min_record: int) -> int:
+def _count(buf: Buffer, path: Path, field: str, noun: str, min_record: int) -> int:
     """The leading uint64 record count, refused when even records of the smallest size would not fit."""
     if len(buf) < 8:
         raise DataError(path, field, f"file of {len(buf)} bytes is too short for its 8-byte record count")
@@ -73,12 +77,12 @@ def _count(buf: mmap.mmap | bytes, path: Path, field: str, noun: str, min_record
     return n
 
 
-def _fits(buf: mmap.mmap | bytes, off: int, size: int, path: Path, field: str, what: str) -> None:
+def _fits(buf: Buffer, off: int, size: int, path: Path, field: str, what: str) -> None:
     if off + size > len(buf):
         raise DataError(path, field, f"{what} needs {size} bytes at byte {off}, the file has {len(buf)}")
 
 
-def _payload(buf: mmap.mmap | bytes, off: int, n: int, item: int, path: Path, field: str, noun: str) -> int:
+def _payload(buf: Buffer, off: int, n: int, item: int, path: Path, field: str, noun: str) -> int:
     """The offset after ``n`` items of ``item`` bytes at ``off``; a length field past the file's end is refused."""
     need = n * item
     if need > len(buf) - off:
@@ -86,7 +90,7 @@ def _payload(buf: mmap.mmap | bytes, off: int, n: int, item: int, path: Path, fi
     return off + need
 
 
-def walk_rigs(buf: mmap.mmap | bytes, path: Path) -> None:
+def walk_rigs(buf: Buffer, path: Path) -> None:
     off = 8
     for i in range(_count(buf, path, "num_rigs", "rigs", _RIG)):
         _fits(buf, off, _RIG, path, f"rigs[{i}]", "the record")
@@ -107,7 +111,7 @@ def walk_rigs(buf: mmap.mmap | bytes, path: Path) -> None:
                 off += _SENSOR_POSE
 
 
-def walk_cameras(buf: mmap.mmap | bytes, path: Path) -> None:
+def walk_cameras(buf: Buffer, path: Path) -> None:
     counts = camera_param_counts()
     off = 8
     for i in range(_count(buf, path, "num_cameras", "cameras", _CAMERA + 8 * min(counts.values()))):
@@ -118,7 +122,7 @@ def walk_cameras(buf: mmap.mmap | bytes, path: Path) -> None:
         off = _payload(buf, off + _CAMERA, counts[model], 8, path, f"cameras[{i}].params", "parameters")
 
 
-def walk_frames(buf: mmap.mmap | bytes, path: Path) -> None:
+def walk_frames(buf: Buffer, path: Path) -> None:
     off = 8
     for i in range(_count(buf, path, "num_frames", "frames", _FRAME)):
         _fits(buf, off, _FRAME, path, f"frames[{i}]", "the record")
@@ -126,7 +130,7 @@ def walk_frames(buf: mmap.mmap | bytes, path: Path) -> None:
         off = _payload(buf, off + _FRAME, n, _DATA_ID, path, f"frames[{i}].num_data_ids", "data ids")
 
 
-def walk_images(buf: mmap.mmap | bytes, path: Path) -> None:
+def walk_images(buf: Buffer, path: Path) -> None:
     off = 8
     for i in range(_count(buf, path, "num_images", "images", _IMAGE + _MIN_NAME + 8)):
         _fits(buf, off, _IMAGE, path, f"images[{i}]", "the record")
@@ -139,7 +143,7 @@ def walk_images(buf: mmap.mmap | bytes, path: Path) -> None:
         off = _payload(buf, off + 8, n, _POINT2D, path, f"images[{i}].num_points2D", "2D points")
 
 
-def walk_points3d(buf: mmap.mmap | bytes, path: Path) -> None:
+def walk_points3d(buf: Buffer, path: Path) -> None:
     off = 8
     for i in range(_count(buf, path, "num_points3D", "points", _POINT)):
         _fits(buf, off, _POINT, path, f"points3D[{i}]", "the record")
@@ -156,14 +160,8 @@ def check_binary_model(model_dir: Path) -> None:
     must fit in the file. Raises a DataError naming the file and the field."""
     for stem, walk in _WALKS.items():
         path = model_dir / f"{stem}.bin"
-        if not path.is_file():
-            continue
-        with open(path, "rb") as f:
-            if path.stat().st_size == 0:  # mmap refuses empty files
-                walk(b"", path)
-                continue
-            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-                walk(buf, path)
+        if path.is_file():
+            _mapped(path, walk)
 
 
 # ------------------------------------------------------------------------------------------ binary records
@@ -173,100 +171,94 @@ _NO_POINT3D = 2**64 - 1  # kInvalidPoint3DId: a 2D point without a 3D point (-1 
 _D = 8  # a double
 
 
-def _mapped(path: Path, read) -> list:  # noqa: ANN001 - read(buf) -> records
+def _mapped(path: Path, read: Callable[[Buffer, Path], T]) -> T:
+    """``read(buffer, path)`` over the file mapped read-only (mmap refuses an empty file: bytes then)."""
     with open(path, "rb") as f:
         if path.stat().st_size == 0:
-            return read(b"")
+            return read(b"", path)
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-            return read(buf)
+            return read(buf, path)
 
 
-def _binary_sensor(buf: mmap.mmap | bytes, off: int, path: Path, where: At, field: str) -> Sensor:
+def _binary_sensor(buf: Buffer, off: int, path: Path, where: At, field: str) -> Sensor:
     kind, sensor_id = _I32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + 4)[0]
     if kind not in _SENSOR_TYPE_NAMES:
         raise DataError(path, where.field(field), f"unknown sensor type {kind} (expected 0 = CAMERA or 1 = IMU)")
     return _SENSOR_TYPE_NAMES[kind], sensor_id
 
 
-def read_cameras_binary(path: Path) -> list[CameraRecord]:
-    counts = camera_param_counts()
-
-    def read(buf):  # noqa: ANN001, ANN202
-        out, off = [], 8
-        for i in range(_count(buf, path, "num_cameras", "cameras", 0)):
-            out.append(CameraRecord(At(f"cameras[{i}]", binary=True), _U32.unpack_from(buf, off)[0]))
-            off += _CAMERA + _D * counts[_I32.unpack_from(buf, off + 4)[0]]
-        return out
-    return _mapped(path, read)
+# The record readers below run only on files the walk above has passed (every count and length fits the file).
+def _cameras(buf: Buffer, path: Path) -> list[CameraRecord]:
+    counts, out, off = camera_param_counts(), [], 8
+    for i in range(_count(buf, path, "num_cameras", "cameras", 0)):
+        out.append(CameraRecord(At(f"cameras[{i}]", binary=True), _U32.unpack_from(buf, off)[0]))
+        off += _CAMERA + _D * counts[_I32.unpack_from(buf, off + 4)[0]]
+    return out
 
 
-def read_rigs_binary(path: Path) -> list[RigRecord]:
-    def read(buf):  # noqa: ANN001, ANN202
-        out, off = [], 8
-        for i in range(_count(buf, path, "num_rigs", "rigs", 0)):
-            at = At(f"rigs[{i}]", binary=True)
-            rig_id, n = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + 4)[0]
-            off += _RIG
-            sensors = []
-            if n:
-                sensors.append(_binary_sensor(buf, off, path, at, "REF_SENSOR_TYPE"))
-                off += _REF_SENSOR
-            for _ in range(max(n - 1, 0)):
-                sensors.append(_binary_sensor(buf, off, path, at, "SENSOR_TYPE"))
-                off += _SENSOR + (_SENSOR_POSE if buf[off + _SENSOR - 1] else 0)
-            out.append(RigRecord(at, rig_id, sensors))
-        return out
-    return _mapped(path, read)
+def _rigs(buf: Buffer, path: Path) -> list[RigRecord]:
+    out, off = [], 8
+    for i in range(_count(buf, path, "num_rigs", "rigs", 0)):
+        at = At(f"rigs[{i}]", binary=True)
+        rig_id, n = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + 4)[0]
+        off += _RIG
+        sensors = []
+        if n:
+            sensors.append(_binary_sensor(buf, off, path, at, "REF_SENSOR_TYPE"))
+            off += _REF_SENSOR
+        for _ in range(max(n - 1, 0)):
+            sensors.append(_binary_sensor(buf, off, path, at, "SENSOR_TYPE"))
+            off += _SENSOR + (_SENSOR_POSE if buf[off + _SENSOR - 1] else 0)
+        out.append(RigRecord(at, rig_id, sensors))
+    return out
 
 
-def read_frames_binary(path: Path) -> list[FrameRecord]:
-    def read(buf):  # noqa: ANN001, ANN202
-        out, off = [], 8
-        for i in range(_count(buf, path, "num_frames", "frames", 0)):
-            at = At(f"frames[{i}]", binary=True)
-            frame_id, rig_id = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + 4)[0]
-            n = _U32.unpack_from(buf, off + _FRAME - 4)[0]
-            off += _FRAME
-            data = []
-            for _ in range(n):
-                data.append((_binary_sensor(buf, off, path, at, "SENSOR_TYPE"), _U64.unpack_from(buf, off + 8)[0]))
-                off += _DATA_ID
-            out.append(FrameRecord(at, frame_id, rig_id, data))
-        return out
-    return _mapped(path, read)
+def _frames(buf: Buffer, path: Path) -> list[FrameRecord]:
+    out, off = [], 8
+    for i in range(_count(buf, path, "num_frames", "frames", 0)):
+        at = At(f"frames[{i}]", binary=True)
+        frame_id, rig_id = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + 4)[0]
+        n = _U32.unpack_from(buf, off + _FRAME - 4)[0]
+        off += _FRAME
+        data = []
+        for _ in range(n):
+            data.append((_binary_sensor(buf, off, path, at, "SENSOR_TYPE"), _U64.unpack_from(buf, off + 8)[0]))
+            off += _DATA_ID
+        out.append(FrameRecord(at, frame_id, rig_id, data))
+    return out
 
 
-def read_images_binary(path: Path) -> list[ImageRecord]:
-    def read(buf):  # noqa: ANN001, ANN202
-        out, off = [], 8
-        for i in range(_count(buf, path, "num_images", "images", 0)):
-            image_id, camera_id = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + _IMAGE - 4)[0]
-            off = buf.find(b"\0", off + _IMAGE) + 1
-            n = _U64.unpack_from(buf, off)[0]
-            ids = [_U64.unpack_from(buf, off + 8 + k * _POINT2D + 2 * _D)[0] for k in range(n)]
-            off += 8 + n * _POINT2D
-            out.append(ImageRecord(At(f"images[{i}]", binary=True), image_id, camera_id,
-                                   [-1 if p == _NO_POINT3D else p for p in ids]))
-        return out
-    return _mapped(path, read)
+def _images(buf: Buffer, path: Path) -> list[ImageRecord]:
+    out, off = [], 8
+    for i in range(_count(buf, path, "num_images", "images", 0)):
+        image_id, camera_id = _U32.unpack_from(buf, off)[0], _U32.unpack_from(buf, off + _IMAGE - 4)[0]
+        off = buf.find(b"\0", off + _IMAGE) + 1
+        n = _U64.unpack_from(buf, off)[0]
+        ids = [_U64.unpack_from(buf, off + 8 + k * _POINT2D + 2 * _D)[0] for k in range(n)]
+        off += 8 + n * _POINT2D
+        out.append(ImageRecord(At(f"images[{i}]", binary=True), image_id, camera_id,
+                               [-1 if p == _NO_POINT3D else p for p in ids]))
+    return out
 
 
-def read_points_binary(path: Path) -> list[PointRecord]:
-    def read(buf):  # noqa: ANN001, ANN202
-        out, off = [], 8
-        for i in range(_count(buf, path, "num_points3D", "points", 0)):
-            point_id, n = _U64.unpack_from(buf, off)[0], _U64.unpack_from(buf, off + _POINT - 8)[0]
-            off += _POINT
-            track = [(_U32.unpack_from(buf, off + k * _TRACK_ELEMENT)[0],
-                      _U32.unpack_from(buf, off + k * _TRACK_ELEMENT + 4)[0]) for k in range(n)]
-            off += n * _TRACK_ELEMENT
-            out.append(PointRecord(At(f"points3D[{i}]", binary=True), point_id, track))
-        return out
-    return _mapped(path, read)
+def _points(buf: Buffer, path: Path) -> list[PointRecord]:
+    out, off = [], 8
+    for i in range(_count(buf, path, "num_points3D", "points", 0)):
+        point_id, n = _U64.unpack_from(buf, off)[0], _U64.unpack_from(buf, off + _POINT - 8)[0]
+        off += _POINT
+        track = [(_U32.unpack_from(buf, off + k * _TRACK_ELEMENT)[0],
+                  _U32.unpack_from(buf, off + k * _TRACK_ELEMENT + 4)[0]) for k in range(n)]
+        off += n * _TRACK_ELEMENT
+        out.append(PointRecord(At(f"points3D[{i}]", binary=True), point_id, track))
+    return out
 
 
-BINARY_READER = ModelReader(cameras=read_cameras_binary, rigs=read_rigs_binary, frames=read_frames_binary,
-                            images=read_images_binary, points=read_points_binary)
+def _of_file(read: Callable[[Buffer, Path], T]) -> Callable[[Path], T]:
+    return lambda path: _mapped(path, read)
+
+
+BINARY_READER = ModelReader(cameras=_of_file(_cameras), rigs=_of_file(_rigs), frames=_of_file(_frames),
+                            images=_of_file(_images), points=_of_file(_points))
 
 
 def layout_files(model_dir: Path, ext: str) -> dict[str, Path]:

@@ -12,7 +12,8 @@ rule names a text line and its column or a binary record and its field.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 from darenerf_plugin.errors import DataError
 
