@@ -164,15 +164,21 @@ MAX_SCALED_EXTENT = 1e15
 finite in float32, whose range ends at 3.4e38."""
 
 
-def unscalable_bound(c2w: np.ndarray, bounds: np.ndarray, bd_factor: float) -> int | None:
-    """The row of the nearest bound when :func:`normalize_forward_facing`'s scale ``1 / (near * bd_factor)`` would
-    carry a camera position or a far bound past :data:`MAX_SCALED_EXTENT` (a near bound of 1e-300 next to
-    translations of order 1 overflows every norm after it), else None."""
+def unscalable_bound(c2w: np.ndarray, bounds: np.ndarray, bd_factor: float) -> tuple[int, float] | None:
+    """(row of the nearest bound, the scene's extent) when :func:`normalize_forward_facing`'s scale
+    ``1 / (near * bd_factor)`` would carry a camera coordinate or a far bound (the extent) past
+    :data:`MAX_SCALED_EXTENT` (a near bound of 1e-300 beside translations of order 1 overflows every norm after
+    it), else None."""
     near = float(np.min(bounds))
     extent = max(float(np.abs(np.asarray(c2w)[:, :, 3]).max()), float(np.max(bounds)))
     if near > 0 and extent / MAX_SCALED_EXTENT < near * bd_factor:
         return None
-    return int(np.argmin(np.asarray(bounds)[:, 0]))
+    return int(np.argmin(np.asarray(bounds)[:, 0])), extent
+
+
+def unscalable_message(near: float, extent: float) -> str:
+    return (f"near bound {near:.3g} is too small for the scene's extent {extent:.3g} (its farthest bound or camera "
+            "coordinate): scaling it to 1 / bd_factor takes the scene past float32's range")
 
 
 def normalize_forward_facing(

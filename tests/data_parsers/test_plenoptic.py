@@ -256,6 +256,21 @@ def test_poses_bounds_rows_must_match_the_videos(video_scene, tmp_path):
         config(video_scene, tmp_path).setup().get_outputs("train")
 
 
+def test_near_bound_too_small_to_scale_is_named_by_its_row(video_scene, tmp_path):
+    """NeRF's bd_factor scaling (1 / (near * 0.75)) of a near bound of 1e-300 would carry the cameras past
+    float32's range: refused naming the row, before any norm overflows."""
+    import warnings
+
+    rows = rig_rows(4)
+    rows[2, 15] = 1e-300
+    np.save(video_scene / "poses_bounds.npy", rows)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(DataError, match=r"poses_bounds.npy \[row 2 near\]: near bound 1e-300 is too small for "
+                                            r"the scene's extent 8 "):
+            config(video_scene, tmp_path).setup().get_outputs("train")
+
+
 def test_no_videos_and_paths_leaving_the_folder(tmp_path):
     root = tmp_path / "empty"
     root.mkdir()

@@ -224,8 +224,8 @@ def test_box_that_no_training_ray_meets_names_the_box_source(dynamic_scene, tmp_
 
 @pytest.mark.parametrize(("edit", "needle"), [
     (lambda a: a.__setitem__((1, 15), 1e-300),
-     "poses_bounds.npy [row 1 near]: near bound 1e-300 is too small for the scene's extent: scaling it to "
-     "1 / bd_factor overflows float32"),
+     "poses_bounds.npy [row 1 near]: near bound 1e-300 is too small for the scene's extent 8 (its farthest bound "
+     "or camera coordinate): scaling it to 1 / bd_factor takes the scene past float32's range"),
     (lambda a: a.__setitem__((2, 4), 0.5), "poses_bounds.npy [row 2 hwf]: H, W must be at least one pixel, got "
                                            "[0.5, 16.0]"),
     (lambda a: a.__setitem__((0, 9), 1e308), "[images/im0.png]: image aspect 16x12 does not match "),
