@@ -19,7 +19,8 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # barely moves drifts by about lr * lambda / (lambda + eps) per step, so what decides whether a short run prunes is
 # the product lambda * lr_grid, not lambda alone. At the paper's 1e-11 the drift is 1e-3 lr, and in a few thousand
 # steps no logit falls from its initial +1 to below 0 (measured: kept fraction 1.0 after 300 steps on twister). The
-# product 2.8e-11 is measured on the D-NeRF, static and video families (LLFF, also at 0.02, not measured), with the
+# product 2.8e-11 is measured on the D-NeRF, static and video families (on LLFF, also at 0.02, it over-prunes the
+# shelf: -2.41 dB at 0.50 %, and 3.5e-10 gives -0.76 dB at 1.01 %; one LLFF scene cannot check a change), with the
 # model file measured against DaReNeRF's dense size (BENCHMARKS.md, "DaReNeRF-S's size against DaReNeRF's dense
 # model"): 7e-10 at D-NeRF's lr 0.04 (step 1000, seeds 42 / 1: twister -0.11 / +0.13 dB at 0.82 %, pinwheel +0.32 /
 # +0.33 dB at 0.66 %; the earlier 2e-11's 5e-10 left twister's file at 1.08 %), 1.4e-9 at the static and video rate
