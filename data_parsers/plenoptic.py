@@ -187,9 +187,11 @@ class PlenopticDataParser(DataParser):
         # hwf refers to the native videos; a pre-scaled copy scales the focal with it (as LLFF's images_N)
         k = np.asarray(keep)
         h_ref, w_ref, focal = hwf[k, 0], hwf[k, 1], hwf[k, 2]
-        if np.any(np.abs((first.width / w_ref) / (first.height / h_ref) - 1) > 0.02):
-            raise DataError(pb_path, "hwf", f"H x W {h_ref[0]:.0f}x{w_ref[0]:.0f} does not match the videos' aspect "
-                                            f"({first.height}x{first.width})")
+        off = np.abs((first.width / w_ref) / (first.height / h_ref) - 1) > 0.02
+        if np.any(off):
+            j = int(np.flatnonzero(off)[0])  # the first row at fault, not row 0
+            raise DataError(pb_path, f"row {int(k[j])} hwf", f"H x W {h_ref[j]:.4g}x{w_ref[j]:.4g} does not match "
+                                                             f"the videos' aspect ({first.height}x{first.width})")
         s = hw[1] / w_ref
         intr = np.stack([focal * s, focal * s, np.full_like(s, hw[1] / 2), np.full_like(s, hw[0] / 2)], -1)
         if found := P.unscalable_bound(c2w[k], bounds[k], c.bd_factor):

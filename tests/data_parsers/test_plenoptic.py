@@ -256,6 +256,16 @@ def test_poses_bounds_rows_must_match_the_videos(video_scene, tmp_path):
         config(video_scene, tmp_path).setup().get_outputs("train")
 
 
+def test_hwf_that_does_not_match_the_videos_is_named_by_its_row(video_scene, tmp_path):
+    rows = rig_rows(4)
+    rows[2, 9] = 1e308  # W of row 2
+    np.save(video_scene / "poses_bounds.npy", rows)
+    with pytest.raises(DataError) as exc:
+        config(video_scene, tmp_path).setup().get_outputs("train")
+    assert str(exc.value) == (f"{video_scene / 'poses_bounds.npy'} [row 2 hwf]: H x W 24x1e+308 does not match the "
+                              f"videos' aspect (24x32)")
+
+
 def test_near_bound_too_small_to_scale_is_named_by_its_row(video_scene, tmp_path):
     """NeRF's bd_factor scaling (1 / (near * 0.75)) of a near bound of 1e-300 would carry the cameras past
     float32's range: refused naming the row, before any norm overflows."""
