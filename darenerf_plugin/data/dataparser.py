@@ -112,6 +112,11 @@ class DataparserOutputs:
                    "3.4e38 overflow)"),
                   ("focal", torch.isfinite(cams.fx) & torch.isfinite(cams.fy) & (cams.fx > 0) & (cams.fy > 0),
                    "gives a focal length that is not a positive finite number (a field of view of 0 or pi?)"),
+                  # a perspective camera sees less than 179 degrees across its image: a focal length of 1e-8
+                  # pixels passes the test above, and its frustum box makes planes of tens of gigabytes
+                  ("focal", (cams.fx > cams.width * HALF_TAN_179) & (cams.fy > cams.height * HALF_TAN_179),
+                   "gives a field of view of 179 degrees or more across the image (a focal length far below the "
+                   "image size; a perspective camera's is less)"),
                   ("principal_point", torch.isfinite(cams.cx) & torch.isfinite(cams.cy), "is not finite"),
                   ("c2w", (cams.width >= 1) & (cams.height >= 1), "has an empty image size")]
         if cams.times is not None:
@@ -151,6 +156,10 @@ class DataParserConfig(InstantiateConfig):
 
     data: tyro.conf.Suppress[Path] = Path(".")
     """Dataset folder (always set from the run's --data)."""
+
+
+HALF_TAN_179 = 0.5 * math.tan(math.radians(0.5))
+"""focal / image size below which the field of view across the image reaches 179 degrees: 2 atan(size / (2 f))."""
 
 
 def check_splits(train: DataparserOutputs, other: DataparserOutputs) -> None:

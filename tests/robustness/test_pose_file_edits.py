@@ -249,3 +249,28 @@ def test_complex_poses_bounds_are_refused(tmp_path, cli):
     np.save(scene / "poses_bounds.npy", np.load(scene / "poses_bounds.npy").astype(np.complex64))
     code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", scene, "--output-dir", tmp_path / "o", *MICRO])
     assert_one_line_error(code, err, "darenerf-train", "poses_bounds.npy [dtype]: expected real numbers, got complex64")
+
+
+@pytest.mark.parametrize("form", ["blender", "poses_bounds"])
+def test_field_of_view_of_179_degrees_or_more_is_refused(form, dynamic_scene, tmp_path, cli):
+    """A focal length of 1e-8 pixels is positive and finite, yet no perspective camera: its world-space frustum box
+    asked for planes of 45 GB (a video rig). 179.5 degrees across the image is refused for every format."""
+    import math
+
+    if form == "blender":
+        scene = dynamic_scene
+        for split in ("train", "test"):
+            path = scene / f"transforms_{split}.json"
+            meta = json.loads(path.read_text())
+            meta["camera_angle_x"] = math.radians(179.5)
+            path.write_text(json.dumps(meta))
+        method, where = "hexplane", f"{scene / 'transforms_train.json'} [camera_angle_x]"
+    else:
+        scene = _llff(tmp_path / "llff")
+        a = np.load(scene / "poses_bounds.npy")
+        a[1, 14] = 16 / 2 / math.tan(math.radians(179.5 / 2))  # W = 16
+        np.save(scene / "poses_bounds.npy", a)
+        method, where = "tensorf", f"{scene / 'poses_bounds.npy'} [focal length]"
+    code, _, err = cli(train, "darenerf-train", [method, "--data", scene, "--output-dir", tmp_path / "o", *MICRO])
+    assert_one_line_error(code, err, "darenerf-train", f"{where}: gives a field of view of 179 degrees or more across "
+                                                       "the image")
