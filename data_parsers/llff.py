@@ -194,11 +194,9 @@ class LLFFDataParser(DataParser):
                                                  f"({intr[i, 4]:.4g}x{intr[i, 5]:.4g})")
         _warn_unexpected_scale(files, fields, w0 / intr[:, 4], folder_factor, intr, folder.name)
         intrinsics = np.stack([intr[:, 0] * sx, intr[:, 1] * sy, intr[:, 2] * sx, intr[:, 3] * sy], -1)
-        if found := P.unscalable_bound(c2w, bounds, self.config.bd_factor):
-            row, extent = found
-            where = (Path(meta["poses_bounds"]), f"row {row} near") if source == "poses_bounds" else \
-                (Path(meta["colmap_model"]), f"{fields[row]} near depth")
-            raise DataError(*where, P.unscalable_message(bounds[row, 0], extent))
+        P.check_scalable(c2w, bounds, self.config.bd_factor,
+                         lambda row: (Path(meta["poses_bounds"]), f"row {row} near") if source == "poses_bounds"
+                         else (Path(meta["colmap_model"]), f"{fields[row]} near depth"))
         c2w_n, bounds_n, norm = P.normalize_forward_facing(c2w, bounds, self.config.bd_factor, self.config.recenter)
         meta.update(pose_source=source, image_folder=str(folder), resize_on_load=resize,
                     transform=norm.transform, scale=norm.scale, raw_bounds=bounds,

@@ -194,9 +194,7 @@ class PlenopticDataParser(DataParser):
                                                              f"the videos' aspect ({first.height}x{first.width})")
         s = hw[1] / w_ref
         intr = np.stack([focal * s, focal * s, np.full_like(s, hw[1] / 2), np.full_like(s, hw[0] / 2)], -1)
-        if found := P.unscalable_bound(c2w[k], bounds[k], c.bd_factor):
-            row, extent = found
-            raise DataError(pb_path, f"row {int(k[row])} near", P.unscalable_message(bounds[k][row, 0], extent))
+        P.check_scalable(c2w[k], bounds[k], c.bd_factor, lambda row: (pb_path, f"row {int(k[row])} near"))
         c2w_n, bounds_n, norm = P.normalize_forward_facing(c2w[k], bounds[k], c.bd_factor, recenter=True)
         cache_root = self._cache_root()
         meta = {"cameras": [names[i] for i in keep], "dropped": sorted(drop), "factor": factor,

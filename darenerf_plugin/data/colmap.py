@@ -9,11 +9,14 @@ returns rotation matrices (its Python API orders quaternions xyzw while the file
 from __future__ import annotations
 
 import dataclasses
+import struct
 from pathlib import Path
 
 import numpy as np
 
-from darenerf_plugin.data.colmap_files import check_binary_model, diagnose_model, layout_files
+from darenerf_plugin.data.colmap_files import BINARY_READER, check_binary_model, layout_files
+from darenerf_plugin.data.colmap_model_refs import diagnose
+from darenerf_plugin.data.colmap_text import TEXT_READER
 from darenerf_plugin.data.poses import colmap_to_opengl_c2w
 from darenerf_plugin.errors import DataError
 
@@ -85,13 +88,17 @@ def _registered(image) -> bool:  # noqa: ANN001
 
 
 def diagnose_refusal(model_dir: Path, ext: str, files: dict[str, Path]) -> DataError | None:
-    """Why pycolmap refused the model, naming the file and the field or line, or None when our checks find nothing.
-    Run only once pycolmap has refused it, so that these checks never refuse a model COLMAP reads."""
+    """Why pycolmap refused the model, naming the file and the line (text) or record (binary) and the field, or
+    None when our checks find nothing. Run only once pycolmap has refused it, so that these checks never refuse a
+    model COLMAP reads (a binary model's counts and lengths were checked before pycolmap, by the walk)."""
     try:
         layout = layout_files(model_dir, ext)  # rigs without frames or frames without rigs
     except DataError as exc:
         return exc
-    return diagnose_model({**files, **layout}, ext)
+    try:
+        return diagnose({**files, **layout}, TEXT_READER if ext == "txt" else BINARY_READER)
+    except (struct.error, KeyError, IndexError):  # a binary file the walk passed and the reader cannot: say nothing
+        return None
 
 
 def read_colmap_model(model_dir: Path) -> ColmapModel:

@@ -7,8 +7,8 @@ keeps reading past the end of the file, so one damaged field makes it allocate g
 fails with ``std::bad_alloc``. The walk reads only the fixed-size headers and skips the payloads, so it costs
 about half a second per million points.
 
-Once pycolmap has refused a model, :func:`diagnose_model` reads its records (binary here, text in
-:mod:`darenerf_plugin.data.colmap_text`) and checks the references between the files that COLMAP checks
+Once pycolmap has refused a model, :data:`BINARY_READER` reads its records (text models:
+:mod:`darenerf_plugin.data.colmap_text`) for the checks of the references between the files that COLMAP makes
 (:mod:`darenerf_plugin.data.colmap_model_refs`): pycolmap's own message names neither the file nor the record.
 
 The layouts (little-endian, no padding) follow COLMAP's ``reconstruction_io_binary.cc``.
@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from darenerf_plugin.data.colmap_model_refs import (At, CameraRecord, FrameRecord, ImageRecord, ModelReader,
-                                                    PointRecord, RigRecord, Sensor, diagnose)
+                                                    PointRecord, RigRecord, Sensor)
 from darenerf_plugin.errors import DataError
 
 _U32 = struct.Struct("<I")
@@ -271,15 +271,3 @@ def layout_files(model_dir: Path, ext: str) -> dict[str, Path]:
         raise DataError(found[other], other, f"missing ({present[0]}.{ext} is there: COLMAP's rig layout needs "
                                              f"both, its older layout neither)")
     return found if present else {}
-
-
-def diagnose_model(files: dict[str, Path], ext: str) -> DataError | None:
-    """After pycolmap refused a model: the first malformed record or broken reference in its files (text: the line
-    and column; binary, whose counts and lengths :func:`check_binary_model` has checked: the record and field), or
-    None when these checks find nothing. ``files`` holds rigs and frames for the 4.x layout."""
-    from darenerf_plugin.data.colmap_text import TEXT_READER
-
-    try:
-        return diagnose(files, TEXT_READER if ext == "txt" else BINARY_READER)
-    except (struct.error, KeyError, IndexError):  # a binary file the walk passed and the reader cannot: say nothing
-        return None

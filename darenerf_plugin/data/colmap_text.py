@@ -9,6 +9,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from darenerf_plugin.data.colmap_files import camera_model_names
 from darenerf_plugin.data.colmap_model_refs import (At, CameraRecord, FrameRecord, ImageRecord, ModelReader,
                                                     PointRecord, RigRecord, Sensor)
 from darenerf_plugin.errors import DataError
@@ -56,8 +57,6 @@ def _data_lines(path: Path) -> list[tuple[int, str]]:
 
 def read_cameras(path: Path) -> list[CameraRecord]:
     """Every camera line well formed, with the parameter count of its model."""
-    from darenerf_plugin.data.colmap_files import camera_model_names
-
     models = camera_model_names()
     out = []
     for n, line in _data_lines(path):

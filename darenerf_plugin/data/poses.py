@@ -13,6 +13,7 @@ LLFF's ``imgs2poses.py`` and says where it deviates. Conventions:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -164,21 +165,20 @@ MAX_SCALED_EXTENT = 1e15
 finite in float32, whose range ends at 3.4e38."""
 
 
-def unscalable_bound(c2w: np.ndarray, bounds: np.ndarray, bd_factor: float) -> tuple[int, float] | None:
-    """(row of the nearest bound, the scene's extent) when :func:`normalize_forward_facing`'s scale
-    ``1 / (near * bd_factor)`` would carry a camera coordinate or a far bound (the extent) past
+def check_scalable(c2w: np.ndarray, bounds: np.ndarray, bd_factor: float,
+                   near_field: Callable[[int], tuple[Path, str]]) -> None:
+    """Refuse a near bound so small against the scene's extent (its farthest bound or camera coordinate) that
+    :func:`normalize_forward_facing`'s scale ``1 / (near * bd_factor)`` would carry the scene past
     :data:`MAX_SCALED_EXTENT` (a near bound of 1e-300 beside translations of order 1 overflows every norm after
-    it), else None."""
+    it); ``near_field(row)`` is the (file, field) naming that row's near bound."""
     near = float(np.min(bounds))
     extent = max(float(np.abs(np.asarray(c2w)[:, :, 3]).max()), float(np.max(bounds)))
     if near > 0 and extent / MAX_SCALED_EXTENT < near * bd_factor:
-        return None
-    return int(np.argmin(np.asarray(bounds)[:, 0])), extent
-
-
-def unscalable_message(near: float, extent: float) -> str:
-    return (f"near bound {near:.3g} is too small for the scene's extent {extent:.3g} (its farthest bound or camera "
-            "coordinate): scaling it to 1 / bd_factor takes the scene past float32's range")
+        return
+    row = int(np.argmin(np.asarray(bounds)[:, 0]))
+    raise DataError(*near_field(row), f"near bound {bounds[row, 0]:.3g} is too small for the scene's extent "
+                                      f"{extent:.3g} (its farthest bound or camera coordinate): scaling it to 1 / "
+                                      "bd_factor takes the scene past float32's range")
 
 
 def normalize_forward_facing(

@@ -7,7 +7,9 @@ import sys
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import pytest
+from PIL import Image
 
 # a run small enough to train in about a second per step on a loaded CPU
 MICRO = ["--datamanager.batch-size", "64", "--model.grid.init-voxels", "4096", "--model.grid.final-voxels", "13824",
@@ -56,3 +58,17 @@ def assert_one_line_error(code: int, err: str, prog: str, *needles: str, status:
     for needle in needles:
         assert needle in lines[0], lines[0]
     return lines[0]
+
+
+def llff_scene(root: Path, n: int = 3) -> Path:
+    """An LLFF folder of n flat grey 16 x 12 images and a poses_bounds.npy: cameras 0.2 apart on the x axis looking
+    down -z, focal 14, near / far 2 / 8."""
+    (root / "images").mkdir(parents=True)
+    rows = []
+    for i in range(n):
+        Image.fromarray(np.full((12, 16, 3), 40 * i, np.uint8)).save(root / "images" / f"im{i}.png")
+        c2w = np.concatenate([np.eye(3), [[0.2 * i], [0.0], [0.0]]], axis=1)
+        mat = np.stack([-c2w[:, 1], c2w[:, 0], c2w[:, 2], c2w[:, 3], np.array([12, 16, 14.0])], axis=1)
+        rows.append(np.concatenate([mat.reshape(-1), [2.0, 8.0]]))
+    np.save(root / "poses_bounds.npy", np.array(rows))
+    return root

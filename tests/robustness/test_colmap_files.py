@@ -157,6 +157,20 @@ def test_damaged_model_file_at_the_cli(model, tmp_path, cli):
     assert tree(out) == []
 
 
+def _refusal_is_named(work: Path, ext: str, edit: object) -> bool:
+    """Whether pycolmap refuses the model in ``work``; when it does, the diagnosis must name a file of it."""
+    from darenerf_plugin.data.colmap import diagnose_refusal, model_files
+
+    try:
+        (pycolmap.Reconstruction().read_binary if ext == "bin" else pycolmap.Reconstruction().read_text)(str(work))
+        return False
+    except Exception:  # noqa: BLE001 - any refusal
+        pass
+    found = diagnose_refusal(work, *model_files(work))
+    assert found is not None and str(found).startswith(str(work / "")), edit
+    return True
+
+
 def _frame_offset(model: Path, k: int) -> int:
     """Byte offset of frame k's record in frames.bin (the records are 68 bytes plus 16 per data id)."""
     buf, off = (model / "frames.bin").read_bytes(), 8
@@ -203,8 +217,6 @@ def test_every_byte_edit_of_a_binary_model_pycolmap_refuses_is_named(model, tmp_
     import random
     import shutil
 
-    from darenerf_plugin.data.colmap import diagnose_refusal, model_files
-
     rng = random.Random(0)
     refused = 0
     for trial in range(150):
@@ -224,13 +236,7 @@ def test_every_byte_edit_of_a_binary_model_pycolmap_refuses_is_named(model, tmp_
             check_binary_model(work)
         except DataError:
             continue
-        try:
-            pycolmap.Reconstruction().read_binary(str(work))
-            continue
-        except Exception:  # noqa: BLE001 - any refusal
-            refused += 1
-        found = diagnose_refusal(work, *model_files(work))
-        assert found is not None and str(found).startswith(str(work / "")), (path.name, at, op)
+        refused += _refusal_is_named(work, "bin", (path.name, at, op))
     assert refused >= 40  # the edits are often refused: the check exercises the diagnosis
 
 
@@ -362,8 +368,6 @@ def test_every_line_edit_pycolmap_refuses_is_named(text_model, tmp_path):
     import random
     import shutil
 
-    from darenerf_plugin.data.colmap import diagnose_refusal, model_files
-
     rng = random.Random(0)
     pool = ["x", "-1", "0", "1", "2", "99", "CAMERA", "IMU", "INVALID", "nan", "1.5", "1e3"]
     refused = 0
@@ -385,14 +389,7 @@ def test_every_line_edit_pycolmap_refuses_is_named(text_model, tmp_path):
             del tokens[rng.randrange(len(tokens))]
         lines[k:k + 1] = [lines[k], lines[k]] if op == 4 else [" ".join(tokens)]
         path.write_text("\n".join(lines))
-        try:
-            pycolmap.Reconstruction().read_text(str(work))
-            continue
-        except Exception:  # noqa: BLE001 - any refusal
-            refused += 1
-        found = diagnose_refusal(work, *model_files(work))
-        assert found is not None, (stem, lines[k] if op != 4 else "doubled line")
-        assert str(found).startswith(str(work / ""))
+        refused += _refusal_is_named(work, "txt", (stem, lines[k] if op != 4 else "doubled line"))
     assert refused >= 60  # the edits are mostly refused: the check exercises the diagnosis
 
 

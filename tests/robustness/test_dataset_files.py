@@ -16,7 +16,7 @@ from darenerf_plugin.cli.train import entrypoint as train
 from darenerf_plugin.data.image_files import read_image
 from darenerf_plugin.errors import DataError
 
-from .conftest import MICRO, assert_one_line_error, tree
+from .conftest import MICRO, assert_one_line_error, llff_scene, tree
 
 
 def _edit(scene: Path, split: str, fn) -> None:
@@ -142,20 +142,8 @@ def test_float_images_are_refused(tmp_path):
 
 
 # ------------------------------------------------------------------------------ other formats share the layers
-def _llff_scene(root: Path, n: int = 3) -> Path:
-    (root / "images").mkdir(parents=True)
-    rows = []
-    for i in range(n):
-        Image.fromarray(np.full((12, 16, 3), 40 * i, np.uint8)).save(root / "images" / f"im{i}.png")
-        c2w = np.concatenate([np.eye(3), [[0.2 * i], [0.0], [0.0]]], axis=1)
-        mat = np.stack([-c2w[:, 1], c2w[:, 0], c2w[:, 2], c2w[:, 3], np.array([12, 16, 14.0])], axis=1)
-        rows.append(np.concatenate([mat.reshape(-1), [2.0, 8.0]]))
-    np.save(root / "poses_bounds.npy", np.array(rows))
-    return root
-
-
 def test_llff_image_link_leaving_the_dataset(tmp_path, cli):
-    scene = _llff_scene(tmp_path / "llff")
+    scene = llff_scene(tmp_path / "llff")
     outside = tmp_path / "secret.png"
     Image.new("RGB", (16, 12)).save(outside)
     (scene / "images" / "im1.png").unlink()
@@ -166,7 +154,7 @@ def test_llff_image_link_leaving_the_dataset(tmp_path, cli):
 
 
 def test_llff_near_bound_that_makes_the_box_infinite(tmp_path, cli):
-    scene = _llff_scene(tmp_path / "llff")
+    scene = llff_scene(tmp_path / "llff")
     pb = np.load(scene / "poses_bounds.npy")
     pb[:, 15] = 1e-300  # a near bound so small that bd_factor scaling overflows
     np.save(scene / "poses_bounds.npy", pb)

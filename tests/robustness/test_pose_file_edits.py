@@ -6,44 +6,31 @@ overrides, a near bound of 1e-300, an image size below one pixel, complex number
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import random
 import shutil
-import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from darenerf_plugin.cli.train import entrypoint as train
 from darenerf_plugin.data.validate import check_rigid
 from darenerf_plugin.errors import DataError, RunWarning
 
-from .conftest import MICRO, assert_one_line_error
+from .conftest import MICRO, assert_one_line_error, llff_scene
 
 VALUES = [None, "", "abc", [], {}, 0, -1, 1e308, float("nan"), float("inf"), True, [1, 2], [[1, 2], [3, 4]], 0.5, 2,
           -0.5, 1.5, [[0.0] * 4] * 4, "../../etc/passwd", 10**30]
 
 
-def _run(argv: list[str]) -> tuple[int, str, list[str]]:
-    """darenerf-train in-process: (exit status, stderr, RuntimeWarnings raised on the way)."""
-    err, code = io.StringIO(), 0
-    sys_argv = sys.argv
-    sys.argv = ["darenerf-train", *map(str, argv)]
-    try:
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()), \
-                warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            train()
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    finally:
-        sys.argv = sys_argv
-    return code, err.getvalue(), [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+def _run(cli, argv: list[str]) -> tuple[int, str, list[str]]:
+    """darenerf-train through the ``cli`` fixture: (exit status, stderr, RuntimeWarnings raised on the way)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        code, _, err = cli(train, "darenerf-train", argv)
+    return code, err, [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
 
 
 def _nodes(x, path=()):
@@ -78,7 +65,7 @@ def _assert_clean(code: int, err: str, overflow: list[str], needle: str, what: s
 
 
 @pytest.mark.parametrize("form", ["blender", "nerfstudio"])
-def test_every_json_edit_trains_or_is_named(form, dynamic_scene, tmp_path, nerfstudio_form):
+def test_every_json_edit_trains_or_is_named(form, dynamic_scene, tmp_path, nerfstudio_form, cli):
     """60 random edits of one node each (replaced by a value of another type or range, deleted, duplicated)."""
     base = dynamic_scene if form == "blender" else nerfstudio_form(dynamic_scene, tmp_path / "ns")
     rng = random.Random(1)
@@ -90,28 +77,16 @@ def test_every_json_edit_trains_or_is_named(form, dynamic_scene, tmp_path, nerfs
         meta = json.loads((work / name).read_text())
         what = f"{name}: {_edit_json(meta, rng)}"
         (work / name).write_text(json.dumps(meta))
-        code, err, overflow = _run(["hexplane", "--data", work, "--output-dir", work / "out", *MICRO,
-                                    "--max-steps", "1"])
+        code, err, overflow = _run(cli, ["hexplane", "--data", work, "--output-dir", work / "out", *MICRO,
+                                         "--max-steps", "1"])
         _assert_clean(code, err, overflow, ".json", what)
         shutil.rmtree(work)
 
 
-def _llff(root: Path, n: int = 4) -> Path:
-    (root / "images").mkdir(parents=True)
-    rows = []
-    for i in range(n):
-        Image.fromarray(np.full((12, 16, 3), 40 * i, np.uint8)).save(root / "images" / f"im{i}.png")
-        c2w = np.concatenate([np.eye(3), [[0.2 * i], [0.05 * i], [0.0]]], axis=1)
-        mat = np.stack([-c2w[:, 1], c2w[:, 0], c2w[:, 2], c2w[:, 3], np.array([12, 16, 14.0])], axis=1)
-        rows.append(np.concatenate([mat.reshape(-1), [2.0, 8.0]]))
-    np.save(root / "poses_bounds.npy", np.array(rows))
-    return root
-
-
-def test_every_poses_bounds_edit_trains_or_is_named(tmp_path):
+def test_every_poses_bounds_edit_trains_or_is_named(tmp_path, cli):
     """60 random edits of poses_bounds.npy: one element set to an extreme value, a row or column removed, another
     dtype, near and far swapped, a pose scaled; NDC on and off."""
-    base = _llff(tmp_path / "base")
+    base = llff_scene(tmp_path / "base", n=4)
     values = [0.0, -1.0, 1e308, 1e-300, np.nan, np.inf, 1e30, 0.5, 1e6, 1e-8]
     rng = random.Random(0)
     for trial in range(60):
@@ -134,8 +109,8 @@ def test_every_poses_bounds_edit_trains_or_is_named(tmp_path):
         shutil.copytree(base, work)
         np.save(work / "poses_bounds.npy", a)
         ndc = "on" if trial % 2 else "off"
-        code, err, overflow = _run(["tensorf", "--data", work, "--output-dir", work / "out", *MICRO, "--max-steps",
-                                    "1", "--datamanager.ndc", ndc])
+        code, err, overflow = _run(cli, ["tensorf", "--data", work, "--output-dir", work / "out", *MICRO,
+                                         "--max-steps", "1", "--datamanager.ndc", ndc])
         _assert_clean(code, err, overflow, "poses_bounds.npy", f"{kind} row {i}, ndc {ndc}")
         shutil.rmtree(work)
 
@@ -231,7 +206,7 @@ def test_box_that_no_training_ray_meets_names_the_box_source(dynamic_scene, tmp_
     (lambda a: a.__setitem__((0, 9), 1e308), "[images/im0.png]: image aspect 16x12 does not match "),
 ])
 def test_poses_bounds_golden_cases(edit, needle, tmp_path, cli):
-    scene = _llff(tmp_path / "llff")
+    scene = llff_scene(tmp_path / "llff", n=4)
     a = np.load(scene / "poses_bounds.npy")
     edit(a)
     np.save(scene / "poses_bounds.npy", a)
@@ -245,7 +220,7 @@ def test_poses_bounds_golden_cases(edit, needle, tmp_path, cli):
 
 
 def test_complex_poses_bounds_are_refused(tmp_path, cli):
-    scene = _llff(tmp_path / "llff")
+    scene = llff_scene(tmp_path / "llff", n=4)
     np.save(scene / "poses_bounds.npy", np.load(scene / "poses_bounds.npy").astype(np.complex64))
     code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", scene, "--output-dir", tmp_path / "o", *MICRO])
     assert_one_line_error(code, err, "darenerf-train", "poses_bounds.npy [dtype]: expected real numbers, got complex64")
@@ -253,8 +228,9 @@ def test_complex_poses_bounds_are_refused(tmp_path, cli):
 
 @pytest.mark.parametrize("form", ["blender", "poses_bounds"])
 def test_field_of_view_of_179_degrees_or_more_is_refused(form, dynamic_scene, tmp_path, cli):
-    """A focal length of 1e-8 pixels is positive and finite, yet no perspective camera: its world-space frustum box
-    asked for planes of 45 GB (a video rig). 179.5 degrees across the image is refused for every format."""
+    """A focal length of 1e-8 pixels is positive and finite, yet no perspective camera: on a video rig its
+    world-space frustum box asked for planes larger than the memory. 179.5 degrees across the image is refused for
+    every format."""
     import math
 
     if form == "blender":
@@ -266,7 +242,7 @@ def test_field_of_view_of_179_degrees_or_more_is_refused(form, dynamic_scene, tm
             path.write_text(json.dumps(meta))
         method, where = "hexplane", f"{scene / 'transforms_train.json'} [camera_angle_x]"
     else:
-        scene = _llff(tmp_path / "llff")
+        scene = llff_scene(tmp_path / "llff", n=4)
         a = np.load(scene / "poses_bounds.npy")
         a[1, 14] = 16 / 2 / math.tan(math.radians(179.5 / 2))  # W = 16
         np.save(scene / "poses_bounds.npy", a)
