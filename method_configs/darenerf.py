@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from darenerf_plugin.data.scene import SceneInfo
 from darenerf_plugin.engine.train_config import TrainConfig
-from darenerf_plugin.method_configs.baselines import dynamic_family, hexplane_config, tensorf_config
+from darenerf_plugin.method_configs.baselines import dynamic_family, hexplane_config, static_family, tensorf_config
 from darenerf_plugin.planes.dare import DarePlaneConfig
 from darenerf_plugin.registry import MethodSpecification
 
@@ -20,14 +20,14 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # the product lambda * lr_grid, not lambda alone. At the paper's 1e-11 the drift is 1e-3 lr, and in a few thousand
 # steps no logit falls from its initial +1 to below 0 (measured: kept fraction 1.0 after 300 steps on twister). The
 # product 2.8e-11 is measured on the D-NeRF, static and video families (on LLFF, also at 0.02, it over-prunes the
-# shelf: -2.41 dB at 0.50 %, and 3.5e-10 gives -0.76 dB at 1.01 %; one LLFF scene cannot check a change), with the
-# model file measured against DaReNeRF's dense size (BENCHMARKS.md, "DaReNeRF-S's size against DaReNeRF's dense
-# model"): 7e-10 at D-NeRF's lr 0.04 (step 1000, seeds 42 / 1: twister -0.11 / +0.13 dB at 0.82 %, pinwheel +0.32 /
-# +0.33 dB at 0.66 %; the earlier 2e-11's 5e-10 left twister's file at 1.08 %), 1.4e-9 at the static and video rate
-# 0.02 (toys -0.10 / -0.02 dB at 0.88 %; on the videos no one weight met both goals on both rigs: at 1.4e-9 kitchen
-# -0.31 / -2.78 dB at 1.07 %, studio -0.66 / -0.96 dB at 0.51 % (two seeds each); at 1e-9 studio -0.28 dB at 0.89 %,
-# kitchen's file 1.8 %). Half of 2e-11 prunes nothing in the run: 5e-10 at lr 0.02 kept 99.9 % on toys at step 1000
-# and 99.6 % on kitchen after all 2500 steps.
+# shelf: -2.03 dB at 0.53 %; 7e-10 -0.99 dB at 0.69 %, 3.5e-10 -0.13 dB at 1.76 %; one LLFF scene cannot check a
+# change), with the model file measured against DaReNeRF's dense size (BENCHMARKS.md, "DaReNeRF-S's size against
+# DaReNeRF's dense model"): 7e-10 at D-NeRF's lr 0.04 (step 1000, seeds 42 / 1: twister -0.11 / +0.13 dB at 0.82 %,
+# pinwheel +0.32 / +0.33 dB at 0.66 %; the earlier 2e-11's 5e-10 left twister's file at 1.08 %), 1.4e-9 at the
+# static and video rate 0.02 (toys -0.10 / -0.02 dB at 0.88 %; on the videos no one weight met both goals on both
+# rigs: at 1.4e-9 kitchen -0.31 / -2.78 dB at 1.07 %, studio -0.66 / -0.96 dB at 0.51 % (two seeds each); at 1e-9
+# studio -0.28 dB at 0.89 %, kitchen's file 1.8 %). Half of 2e-11 prunes nothing in the run: 5e-10 at lr 0.02 kept
+# 99.9 % on toys at step 1000 and 99.6 % on kitchen after all 2500 steps.
 QUICK_MASK_RATE = 2.8e-11
 
 
@@ -49,19 +49,34 @@ def quick_mask_weight(lr_grid: float) -> float:
 # DaReNeRF's fitting deficit comes from"). The paper presets keep the paper's one rate for all coefficients.
 QUICK_HIGHPASS_LR_SCALE = 0.25
 
-# The quick video preset's TV: on the stored coefficient maps (--model.field.planes.tv-on coefficients) at ten times
-# the paper's weights (1e-4 spatial / 2e-4 spatio-temporal). On the decoded planes TV's high-frequency gradient
-# reaches the level-1 lowpass only through the synthesis lowpass filter, and raising it left DaReNeRF where it was
-# (kitchen seed 1: 27.88 / 27.64 / 28.12 dB at 1x / 10x / 100x); on the coefficient maps ten times the weight
-# raised DaReNeRF in all six video runs (kitchen +0.18 / +2.92 / +0.09, studio +0.25 / +0.19 / +0.33 dB at seeds
-# 42 / 1 / 2; at 1x the domain made no difference). HexPlane was given the same two weights: ten times raised it on
-# kitchen (-0.19 / +2.35 / +0.35) and lowered it on studio on average (-0.04 / -0.32 / +0.03), so its preset keeps
-# the paper's (BENCHMARKS.md, "Video rigs: TV on the coefficient maps"). D-NeRF and static scenes keep TV on the
-# decoded planes at their baseline's weights. DaReNeRF-S takes the same TV (it is DaReNeRF with masks), and on the
-# videos it then falls 0.3-2.8 dB below DaReNeRF ("DaReNeRF-S with the coefficient TV on the videos", "DaReNeRF-S's
-# size against DaReNeRF's dense model").
-QUICK_VIDEO_TV_ON = "coefficients"
-QUICK_VIDEO_TV_SCALE = 10.0
+# Where the quick presets' TV acts for DaReNeRF, and at what multiple of the baseline's weights. On the decoded planes
+# TV's high-frequency gradient reaches the level-1 lowpass only through the synthesis lowpass filter, so it barely
+# smooths the lowpass map; on the stored coefficient maps (--model.field.planes.tv-on coefficients) the lowpass is
+# smoothed directly, as the baseline's texels are.
+# * Video: ten times the paper's weights (1e-4 spatial / 2e-4 spatio-temporal). On the decoded planes raising TV left
+#   DaReNeRF where it was (kitchen seed 1: 27.88 / 27.64 / 28.12 dB at 1x / 10x / 100x); on the coefficient maps ten
+#   times the weight raised DaReNeRF in all six video runs (kitchen +0.18 / +2.92 / +0.09, studio +0.25 / +0.19 /
+#   +0.33 dB at seeds 42 / 1 / 2; at 1x the domain made no difference). HexPlane was given the same two weights: ten
+#   times raised it on kitchen (-0.19 / +2.35 / +0.35) and lowered it on studio on average (-0.04 / -0.32 / +0.03),
+#   so its preset keeps the paper's (BENCHMARKS.md, "Video rigs: TV on the coefficient maps").
+# * LLFF: the baseline's weights (TensoRF's 1e-2 planes / 1e-3 lines; the lines are dense in both methods). On the
+#   shelf the coefficient maps raise DaReNeRF at every evaluation of all three seeds (+0.05 to +0.20 dB; +0.08 / +0.05
+#   / +0.08 at the end; DaReNeRF - TensoRF -0.06 +- 0.02 dB, from -0.13 +- 0.01), and ten times the weight lowers
+#   both methods by about 1.4-1.5 dB (seed 0; BENCHMARKS.md, "Static forward-facing scene at equal steps: DaReNeRF
+#   against TensoRF on the shelf"). One LLFF scene: the domain's effect is the one measured on the video rigs. Its
+#   cost: TV over four times the values, a DaReNeRF step 1.72x TensoRF's at two threads against 1.51x ("The shelf
+#   report").
+# The D-NeRF and NeRF-synthetic quick presets keep TV on the decoded planes (twister at 1x on the coefficients was
+# level; TensoRF's NeRF-synthetic preset has no TV). DaReNeRF-S takes the same TV (it is DaReNeRF with masks), and
+# on the videos it then falls 0.3-2.8 dB below DaReNeRF ("DaReNeRF-S with the coefficient TV on the videos",
+# "DaReNeRF-S's size against DaReNeRF's dense model").
+QUICK_TV_ON = {"plenoptic": "coefficients", "llff": "coefficients"}
+QUICK_TV_SCALE = {"plenoptic": 10.0, "llff": 1.0}
+
+
+def quick_family(scene: SceneInfo) -> str:
+    """The baseline preset family of ``scene`` (dnerf / plenoptic / blender / llff)."""
+    return dynamic_family(scene) if scene.dynamic else static_family(scene)
 
 
 def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
@@ -71,11 +86,12 @@ def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=weight)  # type: ignore[attr-defined]
     if preset == "quick":
         cfg.optim.highpass_lr_scale = QUICK_HIGHPASS_LR_SCALE
-        if scene.dynamic and dynamic_family(scene) == "plenoptic":
+        family = quick_family(scene)
+        if family in QUICK_TV_ON:
             field = cfg.model.field
-            field.planes.tv_on = QUICK_VIDEO_TV_ON  # type: ignore[attr-defined]
-            field.tv_spatial *= QUICK_VIDEO_TV_SCALE
-            field.tv_temporal *= QUICK_VIDEO_TV_SCALE
+            field.planes.tv_on = QUICK_TV_ON[family]  # type: ignore[attr-defined]
+            field.tv_spatial *= QUICK_TV_SCALE[family]
+            field.tv_temporal *= QUICK_TV_SCALE[family]
     return cfg
 
 

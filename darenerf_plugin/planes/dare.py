@@ -67,8 +67,8 @@ class DarePlaneConfig(PlaneParamConfig):
     its elements, as HexPlane's TV is over a plane's channels). The paper's "TV on the direction-aware
     representation" (eq. 6) can be read either way; on the decoded planes, TV's high-frequency gradient reaches the
     lowpass only through the synthesis lowpass filter, so it lands mostly on the subbands and barely smooths the
-    lowpass map. The quick video presets use coefficients (at ten times the paper's weights), every other preset
-    planes."""
+    lowpass map. The quick video presets use coefficients (at ten times the paper's weights), the quick LLFF presets
+    coefficients (at TensoRF's weights), every other preset planes."""
 
     def problems(self) -> Iterator[tuple[str, str]]:
         """A negative weight would reward keeping every coefficient, or growing the subbands."""

@@ -151,10 +151,11 @@ def test_quick_video_preset_has_the_occlusion_loss_for_every_method(method):
 
 
 @pytest.mark.parametrize("family", list(EXPECTED))
-def test_quick_video_preset_puts_dare_tv_on_the_coefficients_at_ten_times_the_paper(family):
+def test_quick_presets_put_dare_tv_on_the_coefficients_for_video_and_llff(family):
     """DaReNeRF's quick Plenoptic preset takes TV on the stored coefficient maps at 10x the paper's weights (1e-4 /
-    2e-4; BENCHMARKS.md "Video rigs: TV on the coefficient maps"); HexPlane's keeps the paper's 1e-5 / 2e-5, and every
-    other family keeps TV on the decoded planes at its baseline's weights."""
+    2e-4; BENCHMARKS.md "Video rigs: TV on the coefficient maps"), its quick LLFF preset on the coefficient maps at
+    TensoRF's weights (BENCHMARKS.md "Static forward-facing scene at equal steps"); the baselines keep their weights,
+    and the D-NeRF and NeRF-synthetic families keep TV on the decoded planes at the baseline's weights."""
     methods, values = EXPECTED[family]
     base = registry.method(methods[0]).make_config("quick", _scene(family)).model.field
     for method in methods[1:]:
@@ -162,6 +163,9 @@ def test_quick_video_preset_puts_dare_tv_on_the_coefficients_at_ten_times_the_pa
         if family == "plenoptic":
             assert (base.tv_spatial, base.tv_temporal) == (values["tv_spatial"], values["tv_temporal"]) == (1e-5, 2e-5)
             assert (field.planes.tv_on, field.tv_spatial, field.tv_temporal) == ("coefficients", 1e-4, 2e-4), method
+        elif family == "llff":
+            assert (base.tv_spatial, base.tv_temporal) == (values["tv_spatial"], values["tv_temporal"]) == (1e-2, 1e-3)
+            assert (field.planes.tv_on, field.tv_spatial, field.tv_temporal) == ("coefficients", 1e-2, 1e-3), method
         else:
             assert (field.planes.tv_on, field.tv_spatial, field.tv_temporal) == \
                 ("planes", base.tv_spatial, base.tv_temporal), (family, method)

@@ -141,19 +141,24 @@ def _scene(kind: str):
     if kind == "video":  # a Plenoptic rig: forward-facing, no alpha
         return dataclasses.replace(default_scene_info("dynamic"), family="plenoptic", forward_facing=True,
                                    has_alpha=False, num_times=30)
+    if kind == "llff":  # a static forward-facing capture
+        return dataclasses.replace(default_scene_info("static"), family="llff", forward_facing=True, has_alpha=False)
     return default_scene_info(kind)
 
 
-@pytest.mark.parametrize("kind,baseline", [("dynamic", "hexplane"), ("video", "hexplane"), ("static", "tensorf")])
+@pytest.mark.parametrize("kind,baseline", [("dynamic", "hexplane"), ("video", "hexplane"), ("static", "tensorf"),
+                                           ("llff", "tensorf")])
 @pytest.mark.parametrize("preset", ["quick", "paper"])
 def test_darenerf_differs_from_its_baseline_only_in_the_planes(kind, baseline, preset):
     scene = _scene(kind)
     dare = registry.method("darenerf").make_config(preset, scene)
     base = registry.method(baseline).make_config(preset, scene)
     assert isinstance(dare.model.field.planes, DarePlaneConfig)
-    # the quick video preset's TV acts on the coefficient maps at ten times the baseline's weights
+    # the quick video preset's TV acts on the coefficient maps at ten times the baseline's weights, the quick LLFF
+    # preset's at the baseline's weights
     video_quick = kind == "video" and preset == "quick"
-    assert dare.model.field.planes.tv_on == ("coefficients" if video_quick else "planes")
+    llff_quick = kind == "llff" and preset == "quick"
+    assert dare.model.field.planes.tv_on == ("coefficients" if video_quick or llff_quick else "planes")
     scale = 10.0 if video_quick else 1.0
     df, bf = dare.model.field, base.model.field
     assert (df.tv_spatial, df.tv_temporal) == (bf.tv_spatial * scale, bf.tv_temporal * scale)
@@ -167,7 +172,7 @@ def test_darenerf_differs_from_its_baseline_only_in_the_planes(kind, baseline, p
     dare.optim.highpass_lr_scale = base.optim.highpass_lr_scale
     assert serialize.to_dict(dare) == serialize.to_dict(base)
     # and the built fields have exactly the baseline's parameters (same seed -> same tensors)
-    ctx = FieldContext(dynamic=kind != "static", num_times=8, grid_reso=(12, 14, 10), time_reso=6)
+    ctx = FieldContext(dynamic=kind in ("dynamic", "video"), num_times=8, grid_reso=(12, 14, 10), time_reso=6)
     torch.manual_seed(3)
     fa = dare.model.field.setup(context=ctx)
     torch.manual_seed(3)
