@@ -66,8 +66,9 @@ QUICK_HIGHPASS_LR_SCALE = 0.25
 #   against TensoRF on the shelf"). One LLFF scene: the domain's effect is the one measured on the video rigs. Its
 #   cost: TV over four times the values, a DaReNeRF step 1.72x TensoRF's at two threads against 1.51x ("The shelf
 #   report").
-# The D-NeRF and NeRF-synthetic quick presets keep TV on the decoded planes (twister at 1x on the coefficients was
-# level; TensoRF's NeRF-synthetic preset has no TV). DaReNeRF-S takes the same TV (it is DaReNeRF with masks), and
+# The D-NeRF and NeRF-synthetic quick presets keep TV on the decoded planes (on the coefficients at 1x twister and
+# pinwheel were level: +0.02 / +0.09 dB at 2400, +0.09 / -0.17 at 1200, one seed each; TensoRF's NeRF-synthetic
+# preset has no TV). DaReNeRF-S takes the same TV (it is DaReNeRF with masks), and
 # on the videos it then falls 0.3-2.8 dB below DaReNeRF ("DaReNeRF-S with the coefficient TV on the videos",
 # "DaReNeRF-S's size against DaReNeRF's dense model").
 QUICK_TV_ON = {"plenoptic": "coefficients", "llff": "coefficients"}
