@@ -71,13 +71,8 @@ QUICK_HIGHPASS_LR_SCALE = 0.25
 # preset has no TV). DaReNeRF-S takes the same TV (it is DaReNeRF with masks), and
 # on the videos it then falls 0.3-2.8 dB below DaReNeRF ("DaReNeRF-S with the coefficient TV on the videos",
 # "DaReNeRF-S's size against DaReNeRF's dense model").
-QUICK_TV_ON = {"plenoptic": "coefficients", "llff": "coefficients"}
-QUICK_TV_SCALE = {"plenoptic": 10.0, "llff": 1.0}
-
-
-def quick_family(scene: SceneInfo) -> str:
-    """The baseline preset family of ``scene`` (dnerf / plenoptic / blender / llff)."""
-    return dynamic_family(scene) if scene.dynamic else static_family(scene)
+QUICK_COEFFICIENT_TV = {"plenoptic": 10.0, "llff": 1.0}
+"""Families whose quick DaReNeRF preset puts TV on the coefficient maps, and the multiple of the baseline's weights."""
 
 
 def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
@@ -87,12 +82,12 @@ def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=weight)  # type: ignore[attr-defined]
     if preset == "quick":
         cfg.optim.highpass_lr_scale = QUICK_HIGHPASS_LR_SCALE
-        family = quick_family(scene)
-        if family in QUICK_TV_ON:
+        family = dynamic_family(scene) if scene.dynamic else static_family(scene)
+        if family in QUICK_COEFFICIENT_TV:
             field = cfg.model.field
-            field.planes.tv_on = QUICK_TV_ON[family]  # type: ignore[attr-defined]
-            field.tv_spatial *= QUICK_TV_SCALE[family]
-            field.tv_temporal *= QUICK_TV_SCALE[family]
+            field.planes.tv_on = "coefficients"  # type: ignore[attr-defined]
+            field.tv_spatial *= QUICK_COEFFICIENT_TV[family]
+            field.tv_temporal *= QUICK_COEFFICIENT_TV[family]
     return cfg
 
 
