@@ -3,7 +3,7 @@
 For each DaReNeRF run (``--run``, several allowed) the script prunes the trained coefficients by magnitude,
 without retraining, to each kept fraction of ``--keep``: masks are attached to the planes (logit +1 where
 ``|c|`` reaches the threshold, -1 elsewhere), the test views are rendered and scored, and the model file that
-DaReNeRF-S would write with those masks is encoded (8-bit codes, lzma; ``darenerf-export``'s format) to give
+DaReNeRF-S would write with those masks is encoded (``darenerf-export``'s format and default bit depths) to give
 its size. ``--scope global`` uses one threshold over all coefficient tensors, so the small subband coefficients
 go first; ``per-tensor`` keeps the same fraction of every tensor. A DaReNeRF-S run (``--run`` of a run with
 masks) is scored as trained, with its own kept fraction and file size, for comparison.

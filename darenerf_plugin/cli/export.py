@@ -15,9 +15,10 @@ PROG = "darenerf-export"
 
 @dataclasses.dataclass
 class ExportArgs:
-    """Write the compressed model file of a trained run: kept plane coefficients quantised to 8 bits per tensor,
-    masks bit-packed, networks and small buffers in fp32, all lzma-coded (the format is documented in
-    darenerf_plugin/export/model_file.py). darenerf-eval reports its size and the PSNR of the reloaded model."""
+    """Write the compressed model file of a trained run: kept DTCWT coefficients quantised per tensor (lowpass 7,
+    highpass 6 bits; dense planes and lines 8), masks and the occupancy grid bit-packed, networks in fp16, small
+    buffers as they are, all lzma-coded (the format is documented in darenerf_plugin/export/model_file.py).
+    darenerf-eval reports its size and the PSNR of the reloaded model."""
 
     run: Path
     """The run folder (holds config.json and checkpoints/)."""
@@ -26,11 +27,17 @@ class ExportArgs:
     device: Literal["auto", "cpu", "cuda"] = "cpu"
     """Where to load the model (the file is written from CPU tensors either way)."""
     bits: int = 8
-    """Bits per quantised coefficient (1..16)."""
-    lowpass_bits: int | None = None
-    """Bits of the DTCWT lowpass coefficients (default: --bits)."""
+    """Bits per quantised dense texel (HexPlane / TensoRF planes) and line value (1..16)."""
+    lowpass_bits: int | None = 7
+    """Bits of the DTCWT lowpass coefficients (1..16; None: --bits)."""
+    highpass_bits: int | None = 6
+    """Bits of the DTCWT highpass (oriented subband) coefficients (1..16; None: --bits). These defaults cost
+    0.02 dB or less against 8 / 8 on the runs measured (BENCHMARKS.md, "Model file version 2")."""
     values_codec: Literal["lzma", "zlib", "raw"] = "lzma"
     """Entropy coder of the quantised codes; raw = one byte per kept coefficient (the paper's "8-bit*" size)."""
+    network_bits: Literal[8, 16, 32] = 16
+    """Storage of the colour MLP, app basis and density weights: 16 = fp16, 32 = fp32 (as MWN), 8 = quantised per
+    tensor like the planes."""
 
 
 def main(args: ExportArgs) -> Path:
@@ -39,7 +46,8 @@ def main(args: ExportArgs) -> Path:
     from darenerf_plugin.export.model_file import SUFFIX, ExportOptions, write_model_file
 
     try:
-        options = ExportOptions(bits=args.bits, lowpass_bits=args.lowpass_bits, values_codec=args.values_codec)
+        options = ExportOptions(bits=args.bits, lowpass_bits=args.lowpass_bits, highpass_bits=args.highpass_bits,
+                                values_codec=args.values_codec, network_bits=args.network_bits)
     except ValueError as exc:  # "bits must be in 1..16, got 17"
         raise ConfigError(str(exc)) from None
     run = run_dir_arg(args.run)

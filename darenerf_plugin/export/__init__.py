@@ -1,4 +1,4 @@
-"""The compressed model file of DaReNeRF-S: 8-bit coefficients, entropy-coded masks, fp32 networks.
+"""The compressed model file of DaReNeRF-S: 6-8-bit coefficients, entropy-coded masks, fp16 networks.
 
 :mod:`codec` holds the byte-level codecs, :mod:`model_file` the versioned file format (writing and loading a
 model), :mod:`evaluation` the size and PSNR numbers ``darenerf-eval`` reports for it.

@@ -2,18 +2,29 @@
 
 What is stored (following MWN's ``compress.py``; paper tables S3-S6 count "8-bit*" sizes):
 
-* the coefficients of the field's 2-D plane parameterisation (``PlaneField.planes``: DaRe lowpass and highpass
-  tensors, or the texels of dense HexPlane / TensoRF planes), quantised per tensor to ``bits`` (8) bits with
-  the tensor's float32 minimum and step (:func:`codec.quantize`). Coefficients that the DaReNeRF-S mask prunes
+* the grid values: the coefficients of the field's 2-D plane parameterisation (``PlaneField.planes``: DaRe
+  lowpass and highpass tensors, or the texels of dense HexPlane / TensoRF planes) and the dense lines of static
+  scenes (``PlaneField.lines``, the 1-D factors of TensoRF's VM; MWN keeps them fp32, quantising them changed
+  no PSNR measured and took about 45 kB off a shelf file), quantised per tensor with the tensor's float32
+  minimum and step (:func:`codec.quantize`): dense texels and lines to ``ExportOptions.bits`` (8, the paper's
+  "8-bit"), the DTCWT lowpass to 7 and highpass to 6 bits (``lowpass_bits`` / ``highpass_bits``, measured in
+  :class:`ExportOptions`). Coefficients that the DaReNeRF-S mask prunes
   are not stored at all; only the kept ones are quantised (so the range is that of the kept values). The codes
   are then lzma-coded (lossless; ``ExportOptions.values_codec="raw"`` stores one byte per kept coefficient, the
   paper's "8-bit*" accounting).
 * the binary masks, one bit per coefficient (``np.packbits``), and every other boolean buffer (the occupancy
   grid), bit-packed into one section that is entropy coded with ``lzma`` (xz, preset 9e) where MWN uses run-length
-  encoding + Huffman (:mod:`codec` gives the reasons and the measured sizes).
-* everything else in fp32 / its own dtype, unquantised (section ``raw``, lzma-coded losslessly): the colour MLP,
-  V^RF (``app_basis``), the density weights, the dense lines of static scenes (1-D, tiny, unmasked in
-  DaReNeRF), and the small buffers the model needs to render (``aabb``, ``reso``, ``time_reso``, counters).
+  encoding + Huffman (:mod:`codec` gives the reasons and the measured sizes). A boolean buffer of 2-4 axes is
+  packed in the axis order that compresses best (``order``, chosen with a fast lzma pass over each order):
+  packing the occupancy grid of the LLFF shelf (212, 236, 141) with its NDC depth axis slowest took it from 98 to
+  59 kB; on D-NeRF twister (159^3) the orders differ by under 13 % and C order is within 1 % of the best. The
+  masks stay in C order (no order measured smaller).
+* the networks (every other floating-point parameter: the colour MLP, V^RF ``app_basis``, the density weights)
+  in ``ExportOptions.network_bits``: fp16 by default (MWN stores them fp32; halving them took 43-76 kB, 6-17 %,
+  off the DaReNeRF-S files measured, at no measurable PSNR), fp32, or quantised to 8 bits per tensor like the
+  planes.
+* the small buffers the model needs to render (``aabb``, ``reso``, ``time_reso``, counters) in their own dtype.
+  Networks and buffers go to section ``raw``, lzma-coded losslessly.
 
 Quantisation is post-training: the model trains in fp32 and is quantised when the file is written, so the file's
 PSNR can be below the trained model's (``darenerf-eval`` measures both). The paper's "8-bit*" rows do not say
@@ -23,17 +34,17 @@ loop is not implemented.
 Mask logits are not stored: they are rebuilt as +1 (kept) / -1 (pruned), which the straight-through mask turns
 back into the same hard mask, and pruned coefficients are rebuilt as 0.
 
-File layout, version 1 (all integers little-endian)::
+File layout, version 2 (all integers little-endian)::
 
     offset  size  field
     0       8     magic  b"\\x89DRN\\r\\n\\x1a\\n"  (PNG-style: catches text-mode transfers and truncation at byte 0)
-    8       4     uint32 format version (1)
+    8       4     uint32 format version (2)
     12      4     uint32 header length H
     16      4     uint32 CRC-32 of the header bytes
     20      H     header: UTF-8 JSON object (below)
     20+H    ...   the sections, back to back in header order; nothing follows the last one
 
-    header = {"format": "darenerf-model", "version": 1, "producer": "darenerf <version>",
+    header = {"format": "darenerf-model", "version": 2, "producer": "darenerf <version>",
               "method": str, "step": int, "planes": class name of the plane parameterisation,
               "sections": [{"name", "codec": "raw"|"zlib"|"lzma", "length": stored bytes,
                             "decoded_length": bytes after decoding, "crc32": of the stored bytes}, ...],
@@ -42,25 +53,30 @@ File layout, version 1 (all integers little-endian)::
     entry, kind "quantized" (section "values", then "bits" for its mask):
         {"key", "kind", "shape", "bits", "minimum", "scale", "count": stored codes, "offset": byte offset,
          "mask": null (all kept) | {"key": state-dict key of the logits, "offset": byte offset in "bits"}}
-    entry, kind "bool" (section "bits"):      {"key", "kind", "shape", "offset"}
-    entry, kind "raw"  (section "raw"):       {"key", "kind", "shape", "dtype": "float32"|..., "offset"}
+    entry, kind "bool" (section "bits"):      {"key", "kind", "shape", "offset", "order": axis permutation}
+    entry, kind "raw"  (section "raw"):       {"key", "kind", "shape", "dtype": "float32"|"float16"|..., "offset"}
 
 Codes are uint8 (uint16 for 9-16 bits) and follow the C order of the kept elements; each bit array starts on
-a byte boundary and is ``ceil(numel / 8)`` bytes. ``minimum`` and ``scale`` are float32 values written as JSON
-numbers (a float32 converts to a double and back exactly). The reader checks the magic, version, lengths,
-CRCs, that every entry lies inside its section, that the entries cover each section exactly, and that each
-mask keeps exactly ``count`` coefficients; any failure is a :class:`ConfigError` naming the file.
+a byte boundary and is ``ceil(numel / 8)`` bytes; a bool entry's bits follow the C order of the tensor with its
+axes permuted by ``order`` (``tensor.permute(order)``). ``minimum`` and ``scale`` are float32 values written as
+JSON numbers (a float32 converts to a double and back exactly). A raw entry whose dtype differs from the model's
+(fp16 networks) is cast when loaded. The reader checks the magic, version, lengths, CRCs, that every entry lies
+inside its section, that the entries cover each section exactly, that each order is a permutation of the axes,
+and that each mask keeps exactly ``count`` coefficients; any failure is a :class:`ConfigError` naming the file.
+Version 1 files (no ``order``: C order; fp32 networks and lines) are read too.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
+import lzma
 import math
 import struct
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -76,7 +92,8 @@ from darenerf_plugin.utils.io import atomic_write
 from darenerf_plugin.utils.sizes import dense_model_bytes
 
 MAGIC = b"\x89DRN\r\n\x1a\n"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 FORMAT = "darenerf-model"
 PREAMBLE = struct.Struct("<8sIII")  # magic, version, header length, header CRC-32
 SUFFIX = ".drnf"
@@ -89,16 +106,27 @@ _DTYPES = {"float32": np.float32, "float64": np.float64, "float16": np.float16, 
            "int32": np.int32, "int16": np.int16, "int8": np.int8, "uint8": np.uint8}
 _KINDS = ("quantized", "bool", "raw")
 _MASK_LOGIT = 1.0  # |logit| of rebuilt masks; only the sign matters to the hard mask
+NETWORK_BITS = (8, 16, 32)
+# boolean buffers of 2-4 axes are packed in the best of their axis orders; a fast lzma pass ranks the orders
+# (preset 1 picked the order that preset 9e compresses best, or one within 1 %, on the occupancy grids measured)
+_ORDER_AXES = (2, 3, 4)
+_ORDER_PRESET = 1
 
 
 @dataclasses.dataclass(frozen=True)
 class CoefficientSpec:
-    """One quantised tensor of the plane parameterisation: its state-dict key, the key of its mask logits
-    (None = unmasked, all kept) and whether it is a DTCWT lowpass (which may get its own bit depth)."""
+    """One quantised grid tensor: its state-dict key, the key of its mask logits (None = unmasked, all kept) and
+    its role: dense ``texels`` of the 2-D planes, a DTCWT ``lowpass`` or ``highpass`` tensor (each with its own
+    bit depth), or the dense ``lines`` of a static scene (which the kept fraction of the plane coefficients does
+    not count)."""
 
     key: str
     mask_key: str | None
-    lowpass: bool
+    role: Literal["texels", "lowpass", "highpass", "lines"]
+
+    @property
+    def plane(self) -> bool:
+        return self.role != "lines"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,24 +134,46 @@ class ExportOptions:
     """How the coefficients are stored.
 
     Attributes:
-        bits: bits per quantised coefficient (8: the paper's / MWN's "8-bit").
-        lowpass_bits: bits of the DTCWT lowpass tensors (None: ``bits``). Per-tensor 8-bit quantisation of the
-            lowpass was measured harmless (darenerf-s on D-NeRF twister, 300 steps: test PSNR fp32 24.3672,
-            8-bit 24.3663, lowpass 16-bit 24.3671; pruned run 22.9604 / 22.9610 / 22.9604), so the default
-            spends no more bits on it; raise it if a longer-trained model's lowpass range grows.
+        bits: bits per quantised dense texel (HexPlane / TensoRF planes) and line value (8: the paper's / MWN's
+            "8-bit").
+        lowpass_bits: bits of the DTCWT lowpass tensors (None: ``bits``).
+        highpass_bits: bits of the DTCWT highpass (oriented subband) tensors (None: ``bits``). The DTCWT
+            tensors get fewer bits than the paper's 8 because they are most of the file and the bits cost next to
+            nothing: the file's test PSNR at lowpass 7 / highpass 6 against 8 / 8 (``benchmarks/diag_model_file.py``,
+            BENCHMARKS.md "Model file version 2"): DaReNeRF-S on the LLFF shelf (lambda_m 4.2e-10) -0.004 dB with
+            a file 13 % smaller, on D-NeRF twister -0.001 dB (11 %), dense DaReNeRF on the shelf -0.011 dB
+            (38 %) and on the studio video (7500 steps) -0.005 dB (37 %). One bit fewer each (6 / 5) costs
+            another 0.005-0.035 dB there.
         values_codec: codec of the quantised codes. ``lzma`` gives the smallest file; ``raw`` stores one byte
             per kept coefficient, the "8-bit*" accounting of the paper's tables S3-S6.
+        network_bits: storage of the networks (colour MLP, ``app_basis``, density weights): 16 = fp16 (a tensor
+            that fp16 cannot hold, |value| > 65504, stays fp32), 32 = fp32 (MWN), 8 = quantised per tensor like the
+            planes. fp16 changed the test PSNR by 1e-4 dB or less on the DaReNeRF-S runs measured (D-NeRF
+            twister, LLFF shelf); 8 bits by up to 0.014 dB there (its error follows each tensor's range), so it
+            is not the default.
     """
 
     bits: int = 8
-    lowpass_bits: int | None = None
+    lowpass_bits: int | None = 7
+    highpass_bits: int | None = 6
     values_codec: codec.Codec = "lzma"
+    network_bits: int = 16
+
+    def bits_of(self, role: str) -> int:
+        """Bits of a quantised tensor of the given :class:`CoefficientSpec` role (``network``: 8-bit networks)."""
+        if role == "network":
+            return self.network_bits
+        chosen = {"lowpass": self.lowpass_bits, "highpass": self.highpass_bits}.get(role)
+        return self.bits if chosen is None else chosen
 
     def __post_init__(self) -> None:
-        for name in ("bits", "lowpass_bits"):
+        for name in ("bits", "lowpass_bits", "highpass_bits"):
             value = getattr(self, name)
             if value is not None and not 1 <= value <= 16:
                 raise ValueError(f"{name} must be in 1..16, got {value}")
+        if self.network_bits not in NETWORK_BITS:
+            raise ValueError(f"network_bits must be one of {', '.join(map(str, NETWORK_BITS))}, "
+                             f"got {self.network_bits}")
         if self.values_codec not in codec.CODECS:
             raise ValueError(f"values_codec must be one of {', '.join(codec.CODECS)}, got {self.values_codec!r}")
 
@@ -170,27 +220,26 @@ class ModelFile:
 
 
 # ----------------------------------------------------------------------------------------------- which tensors
-def find_plane_param(model: nn.Module) -> tuple[str, PlaneParam] | None:
+def find_plane_param(model: nn.Module, attr: str = "planes") -> tuple[str, PlaneParam] | None:
     """The field's 2-D plane parameterisation and its state-dict prefix (``field.planes``), or None.
 
-    It is the ``planes`` attribute of a module (``PlaneField.planes``); other PlaneParam modules, such as the
-    dense ``PlaneField.lines``, are not quantised.
+    It is the ``planes`` attribute of a module (``PlaneField.planes``); ``attr="lines"`` finds the dense 1-D
+    lines of a static scene's VM factorisation (``PlaneField.lines``) instead.
     """
     for name, module in model.named_modules():
-        planes = module._modules.get("planes")
+        planes = module._modules.get(attr)
         if isinstance(planes, PlaneParam):
-            return (f"{name}.planes" if name else "planes"), planes
+            return (f"{name}.{attr}" if name else attr), planes
     return None
 
 
 def coefficient_specs(model: nn.Module) -> list[CoefficientSpec]:
-    """The quantised tensors of ``model``: the DaRe lowpass / highpass coefficients with their masks, or, for any
-    other plane parameterisation (dense texels), all of its floating-point parameters, unmasked."""
-    found = find_plane_param(model)
-    if found is None:
-        return []
-    prefix, planes = found
+    """The quantised grid tensors of ``model``: the DaRe lowpass / highpass coefficients with their masks, or, for
+    any other plane parameterisation (dense texels), all of its floating-point parameters, unmasked; then the
+    dense lines of a static scene, unmasked (role ``lines``)."""
     specs = []
+    found = find_plane_param(model)
+    prefix, planes = found if found is not None else ("", None)
     if isinstance(planes, DarePlanes):
         for key in planes.state_dict():
             group, _, rest = key.partition(".")
@@ -198,12 +247,39 @@ def coefficient_specs(model: nn.Module) -> list[CoefficientSpec]:
                 continue
             has_mask = getattr(planes, f"{group}_mask") is not None
             specs.append(CoefficientSpec(f"{prefix}.{key}", f"{prefix}.{group}_mask.{rest}" if has_mask else None,
-                                         lowpass=group == "lowpass"))
-    else:
+                                         role=group))
+    elif planes is not None:
         for key, p in planes.named_parameters():
             if p.is_floating_point():
-                specs.append(CoefficientSpec(f"{prefix}.{key}", None, lowpass=False))
+                specs.append(CoefficientSpec(f"{prefix}.{key}", None, role="texels"))
+    lines = find_plane_param(model, "lines")
+    if lines is not None:
+        specs += [CoefficientSpec(f"{lines[0]}.{key}", None, role="lines")
+                  for key, p in lines[1].named_parameters() if p.is_floating_point()]
     return specs
+
+
+def network_keys(model: nn.Module) -> set[str]:
+    """State-dict keys of the networks: the floating-point parameters that are neither grid values
+    (:func:`coefficient_specs`) nor mask logits."""
+    specs = coefficient_specs(model)
+    skip = {s.key for s in specs} | {s.mask_key for s in specs if s.mask_key is not None}
+    return {k for k, p in model.named_parameters() if p.is_floating_point() and k not in skip}
+
+
+def best_bit_order(t: np.ndarray) -> tuple[int, ...]:
+    """The axis order in which the bit-packed boolean array ``t`` compresses best (C order for 1-D or > 4-D)."""
+    if t.ndim not in _ORDER_AXES or t.size < 4096:
+        return tuple(range(t.ndim))
+    sizes = {order: len(lzma.compress(codec.pack_bits(t.transpose(order)), preset=_ORDER_PRESET))
+             for order in itertools.permutations(range(t.ndim))}
+    return min(sizes, key=lambda order: (sizes[order], order))
+
+
+def _fp16_holds(arr: np.ndarray) -> bool:
+    """Whether converting ``arr`` to fp16 keeps every value finite (|value| <= 65504)."""
+    with np.errstate(over="ignore"):
+        return bool((np.isfinite(arr.astype(np.float16)) | ~np.isfinite(arr)).all())
 
 
 # ----------------------------------------------------------------------------------------------- writing
@@ -223,6 +299,7 @@ def encode_model(model: nn.Module, method: str = "", step: int = 0,
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     specs = {s.key: s for s in coefficient_specs(model)}
     mask_keys = {s.mask_key for s in specs.values() if s.mask_key is not None}
+    networks = network_keys(model)
     codecs = {**SECTION_CODECS, "values": options.values_codec}
     streams: dict[str, bytearray] = {name: bytearray() for name in codecs}
     tensors: list[dict[str, Any]] = []
@@ -232,13 +309,12 @@ def encode_model(model: nn.Module, method: str = "", step: int = 0,
         if key in mask_keys:
             continue  # stored as the bit mask of its coefficient tensor
         entry: dict[str, Any] = {"key": key, "shape": list(t.shape)}
-        if key in specs:
-            spec = specs[key]
+        if key in specs or (key in networks and options.network_bits == 8):
+            spec = specs.get(key)
             values = t.numpy().astype(np.float32, copy=False).ravel()
-            keep = None if spec.mask_key is None else (state[spec.mask_key].numpy().ravel() >= 0)
+            keep = None if spec is None or spec.mask_key is None else (state[spec.mask_key].numpy().ravel() >= 0)
             kept = values if keep is None else values[keep]
-            bits = options.lowpass_bits if (spec.lowpass and options.lowpass_bits) else options.bits
-            q = codec.quantize(kept, bits)
+            q = codec.quantize(kept, options.bits_of("network" if spec is None else spec.role))
             entry.update(kind="quantized", bits=q.bits, minimum=q.minimum, scale=q.scale, count=int(kept.size),
                          offset=len(streams["values"]))
             streams["values"] += q.codes.tobytes()  # uint8, or little-endian uint16 (codec.code_dtype)
@@ -247,10 +323,14 @@ def encode_model(model: nn.Module, method: str = "", step: int = 0,
                 entry["mask"] = {"key": spec.mask_key, "offset": len(streams["bits"])}
                 streams["bits"] += codec.pack_bits(keep)
         elif t.dtype == torch.bool:
-            entry.update(kind="bool", offset=len(streams["bits"]))
-            streams["bits"] += codec.pack_bits(t.numpy())
+            arr = t.numpy()
+            order = best_bit_order(arr)
+            entry.update(kind="bool", offset=len(streams["bits"]), order=list(order))
+            streams["bits"] += codec.pack_bits(arr.transpose(order))
         else:
             arr = t.contiguous().numpy()
+            if key in networks and options.network_bits == 16 and arr.dtype == np.float32 and _fp16_holds(arr):
+                arr = arr.astype(np.float16)
             name = arr.dtype.name
             if name not in _DTYPES:
                 raise ValueError(f"{key}: dtype {t.dtype} cannot be stored")
@@ -274,7 +354,8 @@ def encode_model(model: nn.Module, method: str = "", step: int = 0,
 def summarize(model: nn.Module, data: bytes, header: dict[str, Any], path: Path | None = None) -> ExportSummary:
     """The :class:`ExportSummary` of the encoded ``data`` / ``header`` of ``model`` (``path``: where it lives, if
     written)."""
-    coeffs = [e for e in header["tensors"] if e["kind"] == "quantized"]
+    planes = {s.key for s in coefficient_specs(model) if s.plane}
+    coeffs = [e for e in header["tensors"] if e["kind"] == "quantized" and e["key"] in planes]
     return ExportSummary(
         path=path, file_bytes=len(data), dense_bytes=dense_model_bytes(model),
         coefficients=sum(math.prod(e["shape"]) for e in coeffs), kept=sum(e["count"] for e in coeffs),
@@ -311,8 +392,9 @@ def _decode(data: memoryview) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     if len(data) < PREAMBLE.size or bytes(data[:len(MAGIC)]) != MAGIC:
         raise codec.CodecError("not a darenerf model file (bad magic number)")
     _, version, hlen, hcrc = PREAMBLE.unpack(data[:PREAMBLE.size])
-    if version != VERSION:
-        raise codec.CodecError(f"format version {version} is not supported (this darenerf reads version {VERSION})")
+    if version not in READABLE_VERSIONS:
+        raise codec.CodecError(f"format version {version} is not supported (this darenerf reads versions "
+                               f"{', '.join(map(str, READABLE_VERSIONS))})")
     body = PREAMBLE.size + hlen
     if len(data) < body:
         raise codec.CodecError(f"truncated: the header needs {body} bytes, the file has {len(data)}")
@@ -320,8 +402,8 @@ def _decode(data: memoryview) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     if zlib.crc32(head) != hcrc:
         raise codec.CodecError("header CRC mismatch")
     header = json.loads(head.decode("utf-8"))
-    if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("version") != VERSION:
-        raise codec.CodecError("header is not a darenerf-model version 1 header")
+    if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("version") != version:
+        raise codec.CodecError(f"header is not a darenerf-model version {version} header")
     expected = body + sum(int(s["length"]) for s in header["sections"])
     if len(data) != expected:
         what = "truncated" if len(data) < expected else "trailing bytes"
@@ -349,8 +431,12 @@ def _decode(data: memoryview) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
             state[e["key"]] = torch.from_numpy(np.frombuffer(raw, dtype=dtype).astype(dtype.newbyteorder("="))
                                                .reshape(shape))  # astype copies: writable, native order
         elif e["kind"] == "bool":
+            order = [int(a) for a in e.get("order", range(len(shape)))]  # version 1: C order
+            if sorted(order) != list(range(len(shape))):
+                raise codec.CodecError(f"{e['key']}: order {order} is not a permutation of {len(shape)} axes")
             bits = codec.unpack_bits(_slice(sections, used, "bits", e, (numel + 7) // 8), numel)
-            state[e["key"]] = torch.from_numpy(bits.reshape(shape))
+            bits = bits.reshape([shape[a] for a in order]).transpose(np.argsort(order))
+            state[e["key"]] = torch.from_numpy(np.ascontiguousarray(bits))
         else:
             state.update(_decode_quantized(e, shape, numel, sections, used))
     for name, n in used.items():

@@ -23,7 +23,16 @@ from darenerf_plugin.export import ExportOptions, load_model_file, read_model_fi
 from darenerf_plugin.engine.evaluate import evaluate_images
 from darenerf_plugin.export.evaluation import compressed_results
 from darenerf_plugin.utils.sizes import dense_model_bytes, parameter_bytes
-from darenerf_plugin.export.model_file import MAGIC, PREAMBLE, decode_model, encode_model, summarize
+from darenerf_plugin.export import model_file
+from darenerf_plugin.export.model_file import (
+    MAGIC,
+    PREAMBLE,
+    best_bit_order,
+    decode_model,
+    encode_model,
+    network_keys,
+    summarize,
+)
 
 # few components and a 16^3 grid keep training and decoding cheap on 2 CPU cores; planes of unit scale (instead
 # of 0.1) and density shift 0 (instead of -10) make the barely trained field opaque and its colours vary, so its
@@ -74,13 +83,19 @@ def masked_values(model) -> dict[str, torch.Tensor]:
 
 
 def assert_round_trip(model, header, state):
-    """Every tensor of ``model`` is rebuilt: quantised ones within scale / 2 (+ half an ulp), the rest exactly."""
+    """Every tensor of ``model`` is rebuilt: quantised ones within scale / 2 (+ half an ulp), fp16 networks as
+    their fp16 rounding, the rest exactly."""
     ref = model.state_dict()
     assert set(state) == set(ref)
     masked = masked_values(model) if any(".lowpass_mask." in k for k in ref) else {}
+    networks = network_keys(model)
     quantized = 0
     for e in header["tensors"]:
         got, want = state[e["key"]], ref[e["key"]].cpu()
+        if e["kind"] == "raw" and e["dtype"] == "float16":
+            assert e["key"] in networks and want.dtype == torch.float32, e["key"]
+            assert got.shape == want.shape and torch.equal(got, want.half()), e["key"]
+            continue
         assert got.shape == want.shape and got.dtype == want.dtype, e["key"]
         if e["kind"] != "quantized":
             assert torch.equal(got, want), e["key"]
@@ -150,15 +165,19 @@ def test_masked_run_round_trips_and_renders_like_the_fp32_model(masked_run, tmp_
     assert res["compressed_rendered"] and res["psnr_compressed"] != ref.means()["psnr"]
     assert all(torch.equal(v, before[k]) for k, v in model.state_dict().items())
 
-    # render: the fp32 model vs the model reloaded from 8-bit and from 16-bit files. The only difference is the
-    # coefficient quantisation, so the render error shrinks with the step (~2^-8 -> ~2^-16).
+    # render: the fp32 model vs the model reloaded from 8-bit and from 16-bit files with fp32 networks. The only
+    # difference is the coefficient quantisation, so the render error shrinks with the step (~2^-8 -> ~2^-16);
+    # the default file (fp16 networks) renders within the 8-bit planes' error
     rgb32 = render_image(loaded)
-    write_model_file(model, tmp_path / "m16.drnf", options=ExportOptions(bits=16))
-    load_model_file(model, tmp_path / "m.drnf", method="darenerf-s")
-    err8 = (render_image(loaded) - rgb32).abs().max().item()
-    load_model_file(model, tmp_path / "m16.drnf")
-    err16 = (render_image(loaded) - rgb32).abs().max().item()
-    assert err8 < 2e-3 and err16 < 1e-5 and err16 < err8 / 20
+    for bits in (8, 16):
+        write_model_file(model, tmp_path / f"m{bits}.drnf", options=ExportOptions(
+            bits=bits, lowpass_bits=None, highpass_bits=None, network_bits=32))
+    errors = {}
+    for name in ("m8", "m16", "m"):
+        load_model_file(model, tmp_path / f"{name}.drnf", method="darenerf-s")
+        errors[name] = (render_image(loaded) - rgb32).abs().max().item()
+    assert errors["m8"] < 2e-3 and errors["m16"] < 1e-5 and errors["m16"] < errors["m8"] / 20
+    assert errors["m"] < 8e-3  # lowpass 7 / highpass 6 bits: up to 4x the 8-bit step
 
 
 def test_export_and_eval_clis_report_size_kept_fraction_and_compressed_psnr(masked_run, capsys):
@@ -210,15 +229,23 @@ def test_unmasked_and_dense_planes_round_trip(method, kind, planes, static_scene
     model = build_model(method, static_scene if kind == "static" else dynamic_scene)
     summary = write_model_file(model, tmp_path / "m.drnf", method=method)
     assert not summary.masked and summary.kept == summary.coefficients > 0 and summary.kept_fraction == 1.0
-    # 8 of 32 bits per coefficient (the fp32 networks, "raw", and the JSON header dominate these micro models)
+    # 8 of 32 bits per coefficient and line value (the networks, "raw", and the JSON header dominate these
+    # micro models)
     assert summary.file_bytes < summary.dense_bytes
-    assert summary.section_bytes["values"] <= summary.coefficients
+    line_values = sum(p.numel() for p in model.field.lines.parameters()) if kind == "static" else 0
+    assert summary.decoded_bytes["values"] == summary.coefficients + line_values
+    assert summary.section_bytes["values"] <= summary.decoded_bytes["values"]
     mf = read_model_file(tmp_path / "m.drnf")
     assert mf.header["planes"] == planes
     assert all(e["mask"] is None for e in mf.header["tensors"] if e["kind"] == "quantized")
     assert_round_trip(model, mf.header, mf.state)
-    if kind == "static":  # TensoRF lines stay fp32
-        assert {e["kind"] for e in mf.header["tensors"] if ".lines." in e["key"]} == {"raw"}
+    # the lines of a static scene are grid values: quantised like the planes, and not counted as plane
+    # coefficients; the networks are fp16
+    lines = [e for e in mf.header["tensors"] if ".lines." in e["key"]]
+    assert ({e["kind"] for e in lines} == {"quantized"}) if kind == "static" else not lines
+    assert summary.coefficients == sum(p.numel() for p in model.field.planes.parameters())
+    raw = {e["key"]: e["dtype"] for e in mf.header["tensors"] if e["kind"] == "raw"}
+    assert {raw[k] for k in network_keys(model)} == {"float16"} and raw["aabb"] == "float32"
 
     # loads into a model built with another seed (other parameters, same shapes) and makes it equal
     other = build_model(method, static_scene if kind == "static" else dynamic_scene, seed=1)
@@ -269,7 +296,9 @@ def test_truncated_and_corrupt_files_are_config_errors_naming_the_file(masked_fi
         "in the sections": (data[:-100], "truncated: expected"),
         "trailing": (data + b"\0", "trailing bytes"),
         "magic": (b"PK\x03\x04" + data[4:], "bad magic"),
-        "version": (data[:8] + (2).to_bytes(4, "little") + data[12:], "version 2 is not supported"),
+        "version": (data[:8] + (3).to_bytes(4, "little") + data[12:], "version 3 is not supported"),
+        "order": (_rewrite_header(data, lambda h: next(e for e in h["tensors"] if e["kind"] == "bool")
+                                  .update(order=[0, 0, 1])), "not a permutation"),
         "header byte": (data[:PREAMBLE.size + 5] + b"#" + data[PREAMBLE.size + 6:], "header CRC"),
         "section byte": (data[:-50] + bytes([data[-50] ^ 1]) + data[-49:], "CRC mismatch"),
         "offset": (_rewrite_header(data, lambda h: h["tensors"][-1].update(offset=10**9)), "outside section"),
@@ -298,3 +327,109 @@ def test_reading_and_loading_never_unpickle(masked_file, dynamic_scene, monkeypa
     header, state = decode_model(data, source=str(path))
     load_model_file(model, path)
     assert torch.equal(model.field.planes.lowpass[0].detach(), state["field.planes.lowpass.0"])
+
+
+# ----------------------------------------------------------------------------------------------- layout choices
+def occupancy_like(shape=(40, 36, 32), seed=0) -> np.ndarray:
+    """A grid constant along its last axis with noise across the other two: packed in C order (last axis fastest)
+    its runs are 4-byte groups of equal bits; with the last axis slowest it is one noise slice repeated, which
+    lzma's match finder stores once."""
+    noise = np.random.default_rng(seed).random(shape[:2]) < 0.5
+    return np.repeat(noise[:, :, None], shape[2], axis=2)
+
+
+def test_bool_buffers_are_packed_in_their_best_axis_order_and_rebuilt_exactly(dynamic_scene):
+    import lzma
+
+    grid = occupancy_like()
+    order = best_bit_order(grid)
+    size = lambda o: len(lzma.compress(np.packbits(grid.transpose(o).ravel()).tobytes(), preset=9))
+    assert order != (0, 1, 2) and size(order) < 0.8 * size((0, 1, 2))  # measured 288 against 408 bytes
+    # 1-D, small and > 4-D arrays are packed in C order
+    assert best_bit_order(np.zeros(100, bool)) == (0,)
+    assert best_bit_order(grid[:8, :8, :8]) == (0, 1, 2)
+    assert best_bit_order(np.ones((4,) * 6, bool)) == tuple(range(6))
+
+    model = build_model("darenerf-s", dynamic_scene)
+    model.occupancy.grid = torch.from_numpy(grid)
+    data, header = encode_model(model)
+    entry = next(e for e in header["tensors"] if e["key"] == "occupancy.grid")
+    assert tuple(entry["order"]) == order
+    _, state = decode_model(data)
+    assert torch.equal(state["occupancy.grid"], torch.from_numpy(grid))
+
+
+def test_network_bits_choose_fp32_fp16_or_8_bit_networks(dynamic_scene):
+    model = build_model("darenerf", dynamic_scene)
+    networks = network_keys(model)
+    assert networks and all(k.startswith("field.") and ".planes." not in k for k in networks)
+    assert any(".mlp." in k for k in networks)
+    files = {}
+    for bits in (32, 16, 8):
+        data, header = encode_model(model, options=ExportOptions(network_bits=bits))
+        _, state = decode_model(data)
+        entries = {e["key"]: e for e in header["tensors"]}
+        for key in networks:
+            want, got = model.state_dict()[key], state[key]
+            if bits == 32:
+                assert entries[key]["dtype"] == "float32" and torch.equal(got, want)
+            elif bits == 16:
+                assert entries[key]["dtype"] == "float16" and torch.equal(got, want.half())
+            else:
+                e = entries[key]
+                assert e["kind"] == "quantized" and e["bits"] == 8 and e["mask"] is None
+                assert (got - want).abs().max() <= e["scale"] / 2 + 1e-6
+        # the networks are never counted as plane coefficients
+        assert summarize(model, data, header).coefficients == model.field.planes.num_coefficients()
+        files[bits] = len(data)
+    assert files[8] < files[16] < files[32]
+    with pytest.raises(ValueError, match="network_bits must be one of 8, 16, 32"):
+        ExportOptions(network_bits=12)
+
+
+def test_a_network_tensor_fp16_cannot_hold_stays_fp32(dynamic_scene):
+    model = build_model("darenerf", dynamic_scene)
+    with torch.no_grad():
+        model.field.mlp.net[0].bias[0] = 1e5  # > 65504, the largest fp16
+    data, header = encode_model(model)
+    entries = {e["key"]: e for e in header["tensors"]}
+    assert entries["field.mlp.net.0.bias"]["dtype"] == "float32"
+    assert entries["field.mlp.net.0.weight"]["dtype"] == "float16"
+    _, state = decode_model(data)
+    assert torch.equal(state["field.mlp.net.0.bias"], model.field.mlp.net[0].bias.detach())
+
+
+def test_version_1_files_are_still_read(dynamic_scene, monkeypatch):
+    """Version 1 had no axis order (bool buffers in C order) and fp32 networks; a file of that layout decodes."""
+    model = build_model("darenerf-s", dynamic_scene)
+    model.occupancy.grid = torch.from_numpy(occupancy_like())
+    monkeypatch.setattr(model_file, "VERSION", 1)
+    monkeypatch.setattr(model_file, "best_bit_order", lambda t: tuple(range(t.ndim)))
+    data, _ = encode_model(model, options=ExportOptions(network_bits=32))
+    data = _rewrite_header(data, lambda h: [e.pop("order", None) for e in h["tensors"]])
+    assert PREAMBLE.unpack(data[:PREAMBLE.size])[1] == 1
+    monkeypatch.undo()
+    header, state = decode_model(data)
+    assert header["version"] == 1 and all("order" not in e for e in header["tensors"])
+    assert torch.equal(state["occupancy.grid"], model.occupancy.grid)
+    assert torch.equal(state["field.mlp.net.0.weight"], model.field.mlp.net[0].weight.detach())
+
+
+@pytest.mark.parametrize("method,kind", [("darenerf", "static"), ("darenerf", "dynamic"), ("tensorf", "static")])
+def test_each_role_gets_its_bit_depth(method, kind, static_scene, dynamic_scene):
+    """DTCWT lowpass 7 and highpass 6 bits, dense texels and lines 8 (defaults), each overridable."""
+    model = build_model(method, static_scene if kind == "static" else dynamic_scene)
+    expect = {"lowpass": 7, "highpass": 6, "texels": 8, "lines": 8}
+    for options, want in [(ExportOptions(), expect),
+                          (ExportOptions(bits=5, lowpass_bits=None, highpass_bits=4),
+                           {"lowpass": 5, "highpass": 4, "texels": 5, "lines": 5})]:
+        _, header = encode_model(model, options=options)
+        got = {}
+        for e in header["tensors"]:
+            if e["kind"] == "quantized":
+                role = ("lines" if ".lines." in e["key"] else "lowpass" if ".lowpass." in e["key"]
+                        else "highpass" if ".highpass." in e["key"] else "texels")
+                got.setdefault(role, set()).add(e["bits"])
+        assert got and all(got[r] == {want[r]} for r in got), got
+        assert ("lines" in got) == (kind == "static")
+        assert ("texels" in got) == (method == "tensorf")
