@@ -32,7 +32,7 @@ class ExportArgs:
     """Bits of the DTCWT lowpass coefficients (1..16; None: --bits)."""
     highpass_bits: int | None = 6
     """Bits of the DTCWT highpass (oriented subband) coefficients (1..16; None: --bits). These defaults cost
-    0.02 dB or less against 8 / 8 on the runs measured (BENCHMARKS.md, "Model file version 2")."""
+    0.011 dB or less against 8 / 8 on the runs measured (BENCHMARKS.md, "Model file version 2")."""
     values_codec: Literal["lzma", "zlib", "raw"] = "lzma"
     """Entropy coder of the quantised codes; raw = one byte per kept coefficient (the paper's "8-bit*" size)."""
     network_bits: Literal[8, 16, 32] = 16

@@ -268,7 +268,8 @@ def network_keys(model: nn.Module) -> set[str]:
 
 
 def best_bit_order(t: np.ndarray) -> tuple[int, ...]:
-    """The axis order in which the bit-packed boolean array ``t`` compresses best (C order for 1-D or > 4-D)."""
+    """The axis order in which the bit-packed boolean array ``t`` compresses best (C order for 1-D, > 4-D and
+    arrays of under 4096 elements, where the few bytes an order could save do not pay for trying them)."""
     if t.ndim not in _ORDER_AXES or t.size < 4096:
         return tuple(range(t.ndim))
     sizes = {order: len(lzma.compress(codec.pack_bits(t.transpose(order)), preset=_ORDER_PRESET))

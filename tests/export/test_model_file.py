@@ -433,3 +433,13 @@ def test_each_role_gets_its_bit_depth(method, kind, static_scene, dynamic_scene)
         assert got and all(got[r] == {want[r]} for r in got), got
         assert ("lines" in got) == (kind == "static")
         assert ("texels" in got) == (method == "tensorf")
+
+
+def test_export_cli_defaults_are_the_export_options():
+    """darenerf-export states its defaults itself (it imports the codec lazily, to keep --help fast); they must be
+    the library's."""
+    from darenerf_plugin.cli.export import ExportArgs
+
+    args, options = ExportArgs(run=Path("run")), ExportOptions()
+    for field in dataclasses.fields(ExportOptions):
+        assert getattr(args, field.name) == getattr(options, field.name), field.name
