@@ -23,10 +23,10 @@ from typing import Any
 import torch
 
 import benchlib
-from darenerf_plugin.engine.checkpoint import load_model_state
 from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
 from darenerf_plugin.engine.loading import load_run
-from darenerf_plugin.export.model_file import ExportOptions, decode_model, encode_model, summarize
+from darenerf_plugin.export.evaluation import decoded_psnr
+from darenerf_plugin.export.model_file import ExportOptions, encode_model, summarize
 
 
 def parse_setting(text: str) -> ExportOptions:
@@ -44,18 +44,13 @@ def measure(run: Path, settings: list[str], eval_images: int, device: str) -> li
     loaded = load_run(run, device=device)
     model, dm = loaded.pipeline.model, loaded.pipeline.datamanager
     ids = evenly_spaced(dm.num_eval_images(), eval_images) if eval_images > 0 else None
-    fp32 = {k: v.detach().clone() for k, v in model.state_dict().items()}
     base = evaluate_images(model, dm, ids, ("psnr",)).means()["psnr"]
     rows = [{"run": str(run), "setting": "fp32", "bytes": None, "psnr": base, "delta": 0.0}]
     for text in settings:
         options = parse_setting(text)
         data, header = encode_model(model, method=loaded.config.method_name, step=loaded.step, options=options)
         summary = summarize(model, data, header)
-        try:
-            load_model_state(model, decode_model(data)[1])
-            psnr = evaluate_images(model, dm, ids, ("psnr",)).means()["psnr"]
-        finally:
-            load_model_state(model, fp32)
+        psnr = decoded_psnr(model, dm, data, ids)
         rows.append({"run": str(run), "setting": text, "bytes": summary.file_bytes,
                      "of_dense": summary.file_bytes / summary.dense_bytes, "sections": summary.section_bytes,
                      "psnr": psnr, "delta": psnr - base})

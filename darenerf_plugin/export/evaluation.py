@@ -39,6 +39,19 @@ def _decoded_planes(model: torch.nn.Module) -> list[torch.Tensor]:
 
 
 @torch.no_grad()
+def decoded_psnr(model: torch.nn.Module, datamanager: Any, data: bytes, ids: list[int] | None,
+                 chunk: int = -1, source: str = "<bytes>") -> float:
+    """Mean test PSNR over ``ids`` of ``model`` rebuilt from the model-file bytes ``data``; the model's own
+    parameters are put back afterwards."""
+    own = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    try:
+        load_model_state(model, decode_model(data, source=source)[1])
+        return evaluate_images(model, datamanager, ids, ("psnr",), chunk=chunk).means()["psnr"]
+    finally:
+        load_model_state(model, own)
+
+
+@torch.no_grad()
 def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chunk: int = -1) -> dict[str, Any]:
     """Write the run's model file to ``path``, rebuild the model from it, and measure it.
 
@@ -54,19 +67,19 @@ def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chun
     model = loaded.pipeline.model
     summary = write_model_file(model, path, method=loaded.config.method_name, step=loaded.step)
     fp32 = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    data = path.read_bytes()
     before = _decoded_planes(model)
     try:
-        _, state = decode_model(path.read_bytes(), source=str(path))
-        load_model_state(model, state)
+        load_model_state(model, decode_model(data, source=str(path))[1])
         after = _decoded_planes(model)
-        same = len(before) == len(after) and all(torch.equal(a, b) for a, b in zip(before, after))
-        if same:
-            psnr = reference.means()["psnr"]
-        else:
-            ids = [r["id"] for r in reference.rows]
-            psnr = evaluate_images(model, loaded.pipeline.datamanager, ids, ("psnr",), chunk=chunk).means()["psnr"]
     finally:
         load_model_state(model, fp32)
+    same = len(before) == len(after) and all(torch.equal(a, b) for a, b in zip(before, after))
+    if same:
+        psnr = reference.means()["psnr"]
+    else:
+        ids = [r["id"] for r in reference.rows]
+        psnr = decoded_psnr(model, loaded.pipeline.datamanager, data, ids, chunk=chunk, source=str(path))
     out: dict[str, Any] = {"model_bytes_compressed": summary.file_bytes, "psnr_compressed": psnr,
                            "compressed_rendered": not same}
     if summary.masked:

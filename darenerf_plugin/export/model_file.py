@@ -16,9 +16,9 @@ What is stored (following MWN's ``compress.py``; paper tables S3-S6 count "8-bit
   grid), bit-packed into one section that is entropy coded with ``lzma`` (xz, preset 9e) where MWN uses run-length
   encoding + Huffman (:mod:`codec` gives the reasons and the measured sizes). A boolean buffer of 2-4 axes is
   packed in the axis order that compresses best (``order``, chosen with a fast lzma pass over each order):
-  packing the occupancy grid of the LLFF shelf (212, 236, 141) with its NDC depth axis slowest took it from 98 to
-  59 kB; on D-NeRF twister (159^3) the orders differ by under 13 % and C order is within 1 % of the best. The
-  masks stay in C order (no order measured smaller).
+  packing the occupancy grid of the LLFF shelf (212, 236, 141) with its NDC depth axis slowest took 40 kB off
+  the bits section of a DaReNeRF-S file (189,552 -> 149,936 bytes; BENCHMARKS.md, "Model file version 2"). The
+  masks stay in C order.
 * the networks (every other floating-point parameter: the colour MLP, V^RF ``app_basis``, the density weights)
   in ``ExportOptions.network_bits``: fp16 by default (MWN stores them fp32; halving them took 43-76 kB, 6-17 %,
   off the DaReNeRF-S files measured, at no measurable PSNR), fp32, or quantised to 8 bits per tensor like the
@@ -107,8 +107,8 @@ _DTYPES = {"float32": np.float32, "float64": np.float64, "float16": np.float16, 
 _KINDS = ("quantized", "bool", "raw")
 _MASK_LOGIT = 1.0  # |logit| of rebuilt masks; only the sign matters to the hard mask
 NETWORK_BITS = (8, 16, 32)
-# boolean buffers of 2-4 axes are packed in the best of their axis orders; a fast lzma pass ranks the orders
-# (preset 1 picked the order that preset 9e compresses best, or one within 1 %, on the occupancy grids measured)
+# boolean buffers of 2-4 axes are packed in the best of their axis orders, ranked by a fast lzma pass (preset 1)
+# as a cheap stand-in for the section's own preset 9e
 _ORDER_AXES = (2, 3, 4)
 _ORDER_PRESET = 1
 
