@@ -110,9 +110,23 @@ def setup(device_name: str) -> tuple[DistInfo, torch.device]:
         torch.cuda.set_device(device)
     backend = "nccl" if device.type == "cuda" else "gloo"
     if not dist.is_initialized():
+        preload_before_group()
         dist.init_process_group(backend=backend, timeout=TIMEOUT,
                                 **({"device_id": device} if device.type == "cuda" else {}))
     return dataclasses.replace(info, backend=backend), device
+
+
+def preload_before_group() -> None:
+    """Import ``torch._dynamo`` now, before the process group exists.
+
+    ``torch.optim`` imports it lazily when the first optimiser is built; imported while a process group exists, it
+    leaves references to that group which ``destroy_process_group`` cannot drop (torch 2.13: the default group's
+    reference count goes from 10 to 20 and its gloo threads outlive the destroy). Those threads then run into
+    interpreter shutdown, where a rank aborts now and then (SIGABRT, "terminate called without an active
+    exception") and a finished run fails as a job. Imported first, the import takes no reference and the destroy
+    ends the group's threads (tests/engine/test_distributed.py shows both). The import is paid once either way.
+    """
+    import torch._dynamo  # noqa: F401
 
 
 def shutdown(info: DistInfo) -> None:
@@ -125,7 +139,8 @@ def leave_together(info: DistInfo) -> None:
 
     A rank that destroys its gloo group and exits while a peer still holds the connection (rank 0 writing the
     final checkpoint, then evaluating) can abort in gloo's threads ("terminate called without an active
-    exception", SIGABRT), which turns a finished run into a failed job. After this no collective is possible.
+    exception", SIGABRT), which turns a finished run into a failed job; the destroy ends those threads only if
+    nothing else holds the group (see :func:`preload_before_group`). After this no collective is possible.
     """
     if not info.enabled or not dist.is_initialized():
         return

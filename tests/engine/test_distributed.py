@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -210,3 +211,54 @@ def test_batches_drawn_ahead_on_a_worker_train_the_same_two_rank_run(scene, two_
     assert got.keys() == ref.keys()
     for k in ref:
         assert torch.equal(got[k], ref[k]), k
+
+
+# Two gloo ranks that build an optimiser (whose first construction imports torch._dynamo) and leave the group the
+# way a finished run does; each prints how many of gloo's threads are still alive afterwards.
+_THREADS_SCRIPT = """
+import os, sys, torch
+import torch.distributed as dist
+from darenerf_plugin.engine import distributed as ddp
+
+def gloo_threads():
+    names = []
+    for t in os.listdir("/proc/self/task"):
+        try:
+            names.append(open(f"/proc/self/task/{t}/comm").read().strip())
+        except OSError:
+            pass
+    return sum(n.startswith(("gloo", "pt_gloo")) for n in names)
+
+if sys.argv[1] == "trainer":
+    info, _ = ddp.setup("cpu")
+else:  # the group first, the import after it (what the trainer did before it preloaded)
+    dist.init_process_group("gloo")
+    info = ddp.env_info()
+ddp.broadcast_object(info, 1)  # a collective: gloo's work threads run
+torch.optim.Adam([torch.nn.Parameter(torch.ones(3))])
+before = gloo_threads()
+ddp.leave_together(ddp.DistInfo(info.rank, info.world_size, info.local_rank, "gloo"))
+print(f"rank {info.rank} gloo threads {before} -> {gloo_threads()}", flush=True)
+"""
+
+
+def _gloo_threads_after_leaving(tmp_path: Path, mode: str) -> list[tuple[int, int]]:
+    script = tmp_path / "threads.py"
+    script.write_text(_THREADS_SCRIPT)
+    proc = subprocess.run([str(BIN / "torchrun"), "--standalone", "--nproc-per-node", "2", str(script), mode],
+                          capture_output=True, text=True, timeout=TIMEOUT, env=_env())
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    # the ranks share the launcher's stdout, so their lines can interleave
+    counts = [(int(a), int(b)) for a, b in re.findall(r"gloo threads (\d+) -> (\d+)", proc.stdout)]
+    assert len(counts) == 2, proc.stdout
+    return counts
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="counts the process's threads through /proc")
+def test_leaving_the_group_ends_its_threads_although_the_optimiser_imports_dynamo(tmp_path):
+    # gloo threads alive at interpreter shutdown are what made a finished rank abort now and then (SIGABRT)
+    for before, after in _gloo_threads_after_leaving(tmp_path, "trainer"):
+        assert before > 0 and after == 0, (before, after)
+    # the cause the setup works around: dynamo imported while the group exists keeps the group (and its threads)
+    # alive through destroy_process_group
+    assert all(after > 0 for _, after in _gloo_threads_after_leaving(tmp_path, "import-after-group"))
