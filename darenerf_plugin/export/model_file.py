@@ -385,7 +385,8 @@ def decode_model(data: bytes, source: str = "<bytes>") -> tuple[dict[str, Any], 
     try:
         return _decode(memoryview(data))
     except (codec.CodecError, ValueError, KeyError, TypeError, IndexError, struct.error) as exc:
-        raise ConfigError(f"{source}: corrupt or unreadable darenerf model file ({type(exc).__name__}: {exc})"
+        detail = (str(exc).strip().splitlines() or [""])[0]
+        raise ConfigError(f"{source}: corrupt or unreadable darenerf model file ({type(exc).__name__}: {detail})"
                           ) from None
 
 
@@ -405,6 +406,7 @@ def _decode(data: memoryview) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     header = json.loads(head.decode("utf-8"))
     if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("version") != version:
         raise codec.CodecError(f"header is not a darenerf-model version {version} header")
+    _check_header(header)
     expected = body + sum(int(s["length"]) for s in header["sections"])
     if len(data) != expected:
         what = "truncated" if len(data) < expected else "trailing bytes"
@@ -420,11 +422,7 @@ def _decode(data: memoryview) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     used = {name: 0 for name in sections}
     state: dict[str, torch.Tensor] = {}
     for e in header["tensors"]:
-        if e["kind"] not in _KINDS:
-            raise codec.CodecError(f"{e['key']}: unknown entry kind {e['kind']!r}")
         shape = [int(n) for n in e["shape"]]
-        if any(n < 0 for n in shape):
-            raise codec.CodecError(f"{e['key']}: negative shape {shape}")
         numel = math.prod(shape)
         if e["kind"] == "raw":
             dtype = np.dtype(_DTYPES[e["dtype"]]).newbyteorder("<")
@@ -444,6 +442,68 @@ def _decode(data: memoryview) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
         if n != len(sections[name]):
             raise codec.CodecError(f"section {name!r} holds {len(sections[name])} bytes, the entries use {n}")
     return header, state
+
+
+def _is_int(v: Any, low: int = 0) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_header(header: dict[str, Any]) -> None:
+    """The header's structure, field by field, before any of it is used (a header is CRC-checked, so this catches
+    files written wrongly or edited by hand; the message names the entry and the field)."""
+    sections, tensors = header.get("sections"), header.get("tensors")
+    if not isinstance(sections, list) or not isinstance(tensors, list):
+        raise codec.CodecError("header: 'sections' and 'tensors' must be lists")
+    names = set()
+    for i, s in enumerate(sections):
+        where = f"header section {i}"
+        if not isinstance(s, dict):
+            raise codec.CodecError(f"{where} is not an object")
+        if not isinstance(s.get("name"), str) or s["name"] in names:
+            raise codec.CodecError(f"{where}: 'name' must be a string not used by another section")
+        names.add(s["name"])
+        if not isinstance(s.get("codec"), str):
+            raise codec.CodecError(f"{where} ({s['name']}): 'codec' must be a string")
+        for field in ("length", "decoded_length", "crc32"):
+            if not _is_int(s.get(field)):
+                raise codec.CodecError(f"{where} ({s['name']}): {field!r} must be a non-negative integer")
+    keys = set()
+    for i, e in enumerate(tensors):
+        where = f"header tensor {i}"
+        if not isinstance(e, dict):
+            raise codec.CodecError(f"{where} is not an object")
+        key = e.get("key")
+        if not isinstance(key, str) or not key or key in keys:
+            raise codec.CodecError(f"{where}: 'key' must be a non-empty string not used by another tensor")
+        keys.add(key)
+        where = f"{key}"
+        if e.get("kind") not in _KINDS:
+            raise codec.CodecError(f"{where}: unknown entry kind {e.get('kind')!r}")
+        shape = e.get("shape")
+        if not isinstance(shape, list) or not all(_is_int(n) for n in shape):
+            raise codec.CodecError(f"{where}: 'shape' must be a list of non-negative integers, got {shape!r}")
+        if not _is_int(e.get("offset")):
+            raise codec.CodecError(f"{where}: 'offset' must be a non-negative integer")
+        if e["kind"] == "raw" and e.get("dtype") not in _DTYPES:
+            raise codec.CodecError(f"{where}: unknown dtype {e.get('dtype')!r}")
+        if e["kind"] == "bool" and "order" in e and not (
+                isinstance(e["order"], list) and all(_is_int(a) for a in e["order"])):
+            raise codec.CodecError(f"{where}: 'order' must be a list of axis numbers")
+        if e["kind"] == "quantized":
+            if not _is_int(e.get("bits"), 1) or e["bits"] > 16:
+                raise codec.CodecError(f"{where}: 'bits' must be an integer in 1..16, got {e.get('bits')!r}")
+            if not _is_int(e.get("count")):
+                raise codec.CodecError(f"{where}: 'count' must be a non-negative integer")
+            if not (_is_number(e.get("minimum")) and _is_number(e.get("scale")) and e["scale"] >= 0):
+                raise codec.CodecError(f"{where}: 'minimum' and 'scale' must be finite numbers (scale >= 0)")
+            mask = e.get("mask")
+            if mask is not None and not (isinstance(mask, dict) and isinstance(mask.get("key"), str)
+                                         and mask["key"] and _is_int(mask.get("offset"))):
+                raise codec.CodecError(f"{where}: 'mask' must be null or an object with a 'key' and an 'offset'")
 
 
 def _slice(sections: dict[str, bytes], used: dict[str, int], name: str, where: dict[str, Any], n: int) -> bytes:

@@ -304,12 +304,25 @@ def test_truncated_and_corrupt_files_are_config_errors_naming_the_file(masked_fi
         "offset": (_rewrite_header(data, lambda h: h["tensors"][-1].update(offset=10**9)), "outside section"),
         "count": (_rewrite_header(data, lambda h: next(e for e in h["tensors"] if e.get("mask")).update(count=1)),
                   "the mask keeps"),
+        # well-formed JSON of the wrong structure: named by entry and field, one line
+        "key type": (_rewrite_header(data, lambda h: h["tensors"][0].update(key=5)), "header tensor 0: 'key'"),
+        "duplicate key": (_rewrite_header(data, lambda h: h["tensors"].append(dict(h["tensors"][0]))),
+                          "not used by another tensor"),
+        "bits": (_rewrite_header(data, lambda h: next(e for e in h["tensors"] if e.get("mask")).update(bits=17)),
+                 "'bits' must be an integer in 1..16"),
+        "scale": (_rewrite_header(data, lambda h: next(e for e in h["tensors"] if e.get("mask"))
+                                  .update(scale=float("nan"))), "'minimum' and 'scale' must be finite"),
+        "mask entry": (_rewrite_header(data, lambda h: next(e for e in h["tensors"] if e.get("mask"))
+                                       .update(mask=[1])), "'mask' must be null or an object"),
+        "section length": (_rewrite_header(data, lambda h: h["sections"][0].update(length="12")),
+                           "'length' must be a non-negative integer"),
     }
     for name, (content, needle) in cases.items():
         bad.write_bytes(content)
         with pytest.raises(ConfigError) as info:
             read_model_file(bad)
         assert str(bad) in str(info.value) and needle in str(info.value), (name, str(info.value))
+        assert "\n" not in str(info.value), name
     with pytest.raises(ConfigError, match="nothere.drnf: cannot read"):
         read_model_file(tmp_path / "nothere.drnf")
 
