@@ -360,3 +360,21 @@ def test_kitchen_ndc_rays_of_one_point_meet(shared_data, tmp_path):
             o2, d2 = ray(train, 30 * (cam - 1), u2, v2)
             n = np.cross(d1, d2)
             assert abs(np.dot(o2 - o1, n)) / np.linalg.norm(n) < 1e-5, (cam, u, v)
+
+
+def test_a_still_of_the_rig_is_an_llff_scene_of_that_frame(video_master, tmp_path, load_benchmark):
+    """benchmarks/make_rig_still.py: frame k of every video, in name order, with the rig's poses, read back by the
+    LLFF parser (the static-scene check the benchmarks run on the video rigs)."""
+    from darenerf_plugin.data_parsers.llff import LLFFDataParserConfig
+    from darenerf_plugin.data_parsers.llff import detect as llff_detect
+
+    out = tmp_path / "still"
+    load_benchmark("make_rig_still").write_still(video_master, 5, out)
+    assert llff_detect(out)
+    videos = sorted(video_master.glob("cam*.mp4"))
+    train = LLFFDataParserConfig(data=out, holdout_every=2).setup().get_outputs("train")
+    # holdout_every 2 keeps images 1 and 3 (cam01, cam04) for training
+    for i, k in enumerate([1, 3]):
+        np.testing.assert_array_equal(train.images.image(i), decoded(videos[k])[5])
+    assert not np.array_equal(decoded(videos[1])[5], decoded(videos[1])[0])  # the frame index matters
+    np.testing.assert_array_equal(np.load(out / "poses_bounds.npy"), rig_rows(4))
