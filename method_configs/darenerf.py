@@ -19,24 +19,32 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # barely moves drifts by about lr * lambda / (lambda + eps) per step, so what decides whether a short run prunes is
 # the product lambda * lr_grid, not lambda alone. At the paper's 1e-11 the drift is 1e-3 lr, and in a few thousand
 # steps no logit falls from its initial +1 to below 0 (measured: kept fraction 1.0 after 300 steps on twister). The
-# product 2.8e-11 is measured on the D-NeRF, static and video families (on LLFF, also at 0.02, it over-prunes the
-# shelf: -2.03 dB at 0.53 %; 7e-10 -0.99 dB at 0.69 %, 3.5e-10 -0.13 dB at 1.76 %; one LLFF scene cannot check a
-# change), with the model file measured against DaReNeRF's dense size (BENCHMARKS.md, "DaReNeRF-S's size against
-# DaReNeRF's dense model"): 7e-10 at D-NeRF's lr 0.04 (step 1000, seeds 42 / 1: twister -0.11 / +0.13 dB at 0.82 %,
+# product 2.8e-11 is measured on the D-NeRF, NeRF-synthetic and video families (LLFF has its own, below), with the
+# model file measured against DaReNeRF's dense size (BENCHMARKS.md, "DaReNeRF-S's size against DaReNeRF's dense
+# model"): 7e-10 at D-NeRF's lr 0.04 (step 1000, seeds 42 / 1: twister -0.11 / +0.13 dB at 0.82 %,
 # pinwheel +0.32 / +0.33 dB at 0.66 %; the earlier 2e-11's 5e-10 left twister's file at 1.08 %), 1.4e-9 at the
 # static and video rate 0.02 (toys -0.10 / -0.02 dB at 0.88 %; on the videos no one weight met both goals on both
 # rigs: at 1.4e-9 kitchen -0.31 / -2.78 dB at 1.07 %, studio -0.66 / -0.96 dB at 0.51 % (two seeds each); at 1e-9
 # studio -0.28 dB at 0.89 %, kitchen's file 1.8 %). Half of 2e-11 prunes nothing in the run: 5e-10 at lr 0.02 kept
 # 99.9 % on toys at step 1000 and 99.6 % on kitchen after all 2500 steps.
 QUICK_MASK_RATE = 2.8e-11
+# LLFF: the product 2.8e-11 (1.4e-9 at lr 0.02) over-prunes every LLFF-format scene measured; 7.6e-12 (3.8e-10 at
+# 0.02) keeps them near the goal (model-file version 2, `darenerf-eval --run RUN --compressed`, against DaReNeRF of the same seed): the shelf
+# at 1.4e-9 -2.03 dB at 0.31 %, at 3.8e-10 -0.25 +- 0.01 dB at 1.06 % (three seeds; 4.2e-10 -0.36 +- 0.04 dB at
+# 0.86 %); the stills of the two video rigs (benchmarks/make_rig_still.py, frame 0, seed 0) at 1.4e-9 kitchen
+# -0.92 dB at 0.32 %, studio -0.34 dB at 0.20 %, at 3.8e-10 kitchen +0.38 dB at 0.76 %, studio +3.58 dB at
+# 0.77 % (5 training views: the masks regularise what dense planes overfit; BENCHMARKS.md, "DaReNeRF-S on
+# LLFF-format scenes").
+QUICK_MASK_RATE_BY_FAMILY = {"llff": 7.6e-12}
 
 
-def quick_mask_weight(lr_grid: float) -> float:
-    """lambda_m of the quick presets for the preset's plane learning rate (see QUICK_MASK_RATE). It is fixed when
-    the config is built: a run that changes ``--optim.lr-grid`` keeps it, and can set
+def quick_mask_weight(lr_grid: float, family: str = "") -> float:
+    """lambda_m of the quick presets for the preset's plane learning rate and scene family (see QUICK_MASK_RATE).
+    It is fixed when the config is built: a run that changes ``--optim.lr-grid`` keeps it, and can set
     ``--model.field.planes.mask-weight`` to match."""
+    rate = QUICK_MASK_RATE_BY_FAMILY.get(family, QUICK_MASK_RATE)
     # to 6 significant digits, so that config.json says 1.4e-09 rather than 1.4000000000000001e-09
-    return float(f"{QUICK_MASK_RATE / lr_grid:.6g}")
+    return float(f"{rate / lr_grid:.6g}")
 
 
 # Learning-rate scale of the wavelet subbands in DaReNeRF's quick presets (--optim.highpass-lr-scale; the only
@@ -78,11 +86,11 @@ QUICK_COEFFICIENT_TV = {"plenoptic": 10.0, "llff": 1.0}
 def _dare(preset: str, scene: SceneInfo, masks: bool) -> TrainConfig:
     cfg = (hexplane_config if scene.dynamic else tensorf_config)(preset, scene)
     cfg.method_name = "darenerf-s" if masks else "darenerf"
-    weight = quick_mask_weight(cfg.optim.lr_grid) if preset == "quick" else MASK_WEIGHT[scene.kind]
+    family = dynamic_family(scene) if scene.dynamic else static_family(scene)
+    weight = quick_mask_weight(cfg.optim.lr_grid, family) if preset == "quick" else MASK_WEIGHT[scene.kind]
     cfg.model.field.planes = DarePlaneConfig(masks=masks, mask_weight=weight)  # type: ignore[attr-defined]
     if preset == "quick":
         cfg.optim.highpass_lr_scale = QUICK_HIGHPASS_LR_SCALE
-        family = dynamic_family(scene) if scene.dynamic else static_family(scene)
         if family in QUICK_COEFFICIENT_TV:
             field = cfg.model.field
             field.planes.tv_on = "coefficients"  # type: ignore[attr-defined]

@@ -210,17 +210,18 @@ def test_dare_field_starts_equal_to_the_dense_field():
 @pytest.mark.parametrize("preset,family,weight", [("paper", "dnerf", 1e-11), ("paper", "plenoptic", 1e-11),
                                                    ("paper", "blender", 2.5e-11), ("quick", "dnerf", 7e-10),
                                                    ("quick", "plenoptic", 1.4e-9), ("quick", "blender", 1.4e-9),
-                                                   ("quick", "llff", 1.4e-9)])
+                                                   ("quick", "llff", 3.8e-10)])
 def test_darenerf_s_mask_weight_per_preset(preset, family, weight):
     """Supplementary E.1 / table S6 in the paper preset; in the quick preset lambda_m * lr_grid = 2.8e-11 (see
-    QUICK_MASK_RATE): D-NeRF trains its planes at 0.04, the other families at 0.02."""
+    QUICK_MASK_RATE): D-NeRF trains its planes at 0.04, the other families at 0.02; LLFF's product is 7.6e-12."""
     scene = dataclasses.replace(default_scene_info("static" if family in ("blender", "llff") else "dynamic"),
                                 family=family, forward_facing=family in ("llff", "plenoptic"))
     cfg = registry.method("darenerf-s").make_config(preset, scene)
     planes = cfg.model.field.planes
     assert planes.masks and planes.mask_weight == weight  # exactly: config.json shows the value as written
     if preset == "quick":
-        assert planes.mask_weight * cfg.optim.lr_grid == pytest.approx(2.8e-11, rel=1e-12)
+        rate = 7.6e-12 if family == "llff" else 2.8e-11
+        assert planes.mask_weight * cfg.optim.lr_grid == pytest.approx(rate, rel=1e-12)
     assert not registry.method("darenerf").make_config(preset, scene).model.field.planes.masks
 
 
