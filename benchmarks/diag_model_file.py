@@ -26,7 +26,7 @@ import benchlib
 from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
 from darenerf_plugin.engine.loading import load_run
 from darenerf_plugin.export.evaluation import decoded_psnr
-from darenerf_plugin.export.model_file import ExportOptions, encode_model, summarize
+from darenerf_plugin.export.model_file import ExportOptions, decode_model, encode_model, summarize
 
 
 def parse_setting(text: str) -> ExportOptions:
@@ -50,7 +50,7 @@ def measure(run: Path, settings: list[str], eval_images: int, device: str) -> li
         options = parse_setting(text)
         data, header = encode_model(model, method=loaded.config.method_name, step=loaded.step, options=options)
         summary = summarize(model, data, header)
-        psnr = decoded_psnr(model, dm, data, ids)
+        psnr = decoded_psnr(model, dm, decode_model(data)[1], ids)
         rows.append({"run": str(run), "setting": text, "bytes": summary.file_bytes,
                      "of_dense": summary.file_bytes / summary.dense_bytes, "sections": summary.section_bytes,
                      "psnr": psnr, "delta": psnr - base})

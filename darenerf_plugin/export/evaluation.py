@@ -3,6 +3,8 @@ coefficients, and the PSNR of the model rebuilt from the compressed bytes."""
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -33,31 +35,45 @@ def compressed_summary(model: torch.nn.Module, method: str = "", step: int = 0) 
     return summarize(model, data, header)
 
 
-def _decoded_planes(model: torch.nn.Module) -> list[torch.Tensor]:
+def _rendered_state(model: torch.nn.Module) -> list[torch.Tensor]:
+    """What the model renders from: its decoded planes and every state tensor outside the plane parameterisation
+    (networks, lines, occupancy grid, ...). Mask logits are left out: the file rebuilds them as +-1, the same hard
+    masks, and the decoded planes already carry their effect."""
     found = find_plane_param(model)
-    return [] if found is None else [p.detach().clone() for p in found[1].decode()]
+    if found is None:
+        return [v.detach().clone() for v in model.state_dict().values()]
+    prefix = found[0] + "."
+    return ([p.detach().clone() for p in found[1].decode()]
+            + [v.detach().clone() for k, v in model.state_dict().items() if not k.startswith(prefix)])
+
+
+@contextlib.contextmanager
+def _restored(model: torch.nn.Module) -> Iterator[None]:
+    """Put the model's own parameters and buffers back when the block ends."""
+    own = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    try:
+        yield
+    finally:
+        load_model_state(model, own)
 
 
 @torch.no_grad()
-def decoded_psnr(model: torch.nn.Module, datamanager: Any, data: bytes, ids: list[int] | None,
-                 chunk: int = -1, source: str = "<bytes>") -> float:
-    """Mean test PSNR over ``ids`` of ``model`` rebuilt from the model-file bytes ``data``; the model's own
-    parameters are put back afterwards."""
-    own = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    try:
-        load_model_state(model, decode_model(data, source=source)[1])
+def decoded_psnr(model: torch.nn.Module, datamanager: Any, state: dict[str, torch.Tensor], ids: list[int] | None,
+                 chunk: int = -1) -> float:
+    """Mean test PSNR over ``ids`` of ``model`` rebuilt from ``state`` (a decoded model file,
+    :func:`decode_model`); the model's own parameters are put back afterwards."""
+    with _restored(model):
+        load_model_state(model, state)
         return evaluate_images(model, datamanager, ids, ("psnr",), chunk=chunk).means()["psnr"]
-    finally:
-        load_model_state(model, own)
 
 
 @torch.no_grad()
 def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chunk: int = -1) -> dict[str, Any]:
     """Write the run's model file to ``path``, rebuild the model from it, and measure it.
 
-    The rebuilt model is rendered only where its decoded planes differ from the fp32 model's (``reference``, the
-    evaluation of the fp32 model on the same images, is reused otherwise: the file stores everything but the
-    planes losslessly). The model is restored to its fp32 state afterwards, so the caller can go on using it.
+    The rebuilt model is rendered only where what it renders from (decoded planes, networks, buffers) differs
+    from the fp32 model's; otherwise ``reference``, the evaluation of the fp32 model on the same images, is
+    reused. The model is restored to its fp32 state afterwards, so the caller can go on using it.
 
     Returns:
         ``model_bytes_compressed`` (file size), ``psnr_compressed`` (mean test PSNR of the rebuilt model, over the
@@ -66,20 +82,18 @@ def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chun
     """
     model = loaded.pipeline.model
     summary = write_model_file(model, path, method=loaded.config.method_name, step=loaded.step)
-    fp32 = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    data = path.read_bytes()
-    before = _decoded_planes(model)
-    try:
-        load_model_state(model, decode_model(data, source=str(path))[1])
-        after = _decoded_planes(model)
-    finally:
-        load_model_state(model, fp32)
-    same = len(before) == len(after) and all(torch.equal(a, b) for a, b in zip(before, after))
-    if same:
-        psnr = reference.means()["psnr"]
-    else:
-        ids = [r["id"] for r in reference.rows]
-        psnr = decoded_psnr(model, loaded.pipeline.datamanager, data, ids, chunk=chunk, source=str(path))
+    _, state = decode_model(path.read_bytes(), source=str(path))
+    before = _rendered_state(model)
+    with _restored(model):
+        load_model_state(model, state)
+        after = _rendered_state(model)
+        same = len(before) == len(after) and all(a.shape == b.shape and torch.equal(a, b.to(a.dtype))
+                                                 for a, b in zip(before, after))
+        if same:
+            psnr = reference.means()["psnr"]
+        else:
+            ids = [r["id"] for r in reference.rows]
+            psnr = evaluate_images(model, loaded.pipeline.datamanager, ids, ("psnr",), chunk=chunk).means()["psnr"]
     out: dict[str, Any] = {"model_bytes_compressed": summary.file_bytes, "psnr_compressed": psnr,
                            "compressed_rendered": not same}
     if summary.masked:

@@ -430,9 +430,7 @@ def _decode(data: memoryview) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
             state[e["key"]] = torch.from_numpy(np.frombuffer(raw, dtype=dtype).astype(dtype.newbyteorder("="))
                                                .reshape(shape))  # astype copies: writable, native order
         elif e["kind"] == "bool":
-            order = [int(a) for a in e.get("order", range(len(shape)))]  # version 1: C order
-            if sorted(order) != list(range(len(shape))):
-                raise codec.CodecError(f"{e['key']}: order {order} is not a permutation of {len(shape)} axes")
+            order = e.get("order", list(range(len(shape))))  # version 1: C order
             bits = codec.unpack_bits(_slice(sections, used, "bits", e, (numel + 7) // 8), numel)
             bits = bits.reshape([shape[a] for a in order]).transpose(np.argsort(order))
             state[e["key"]] = torch.from_numpy(np.ascontiguousarray(bits))
@@ -491,8 +489,8 @@ def _check_header(header: dict[str, Any]) -> None:
         if e["kind"] == "raw" and e.get("dtype") not in _DTYPES:
             raise codec.CodecError(f"{where}: unknown dtype {e.get('dtype')!r}")
         if e["kind"] == "bool" and "order" in e and not (
-                isinstance(e["order"], list) and all(_is_int(a) for a in e["order"])):
-            raise codec.CodecError(f"{where}: 'order' must be a list of axis numbers")
+                isinstance(e["order"], list) and sorted(e["order"]) == list(range(len(shape)))):
+            raise codec.CodecError(f"{where}: order {e['order']!r} is not a permutation of {len(shape)} axes")
         if e["kind"] == "quantized":
             if not _is_int(e.get("bits"), 1) or e["bits"] > 16:
                 raise codec.CodecError(f"{where}: 'bits' must be an integer in 1..16, got {e.get('bits')!r}")

@@ -219,6 +219,14 @@ def test_compressed_model_with_identical_planes_is_not_rendered_again(masked_run
     monkeypatch.setattr(export_eval, "evaluate_images", lambda *a, **k: renders.append(1))
     res = compressed_results(loaded, tmp_path / "m.drnf", ref)
     assert not renders and not res["compressed_rendered"] and res["psnr_compressed"] == ref.means()["psnr"]
+    # the same planes with fp16-rounded networks (what a default file holds) render differently: rendered again
+    net = next(k for k in network_keys(model) if "mlp" in k)
+    rounded = dict(lossless, **{net: lossless[net].half().float()})
+    assert not torch.equal(rounded[net], lossless[net])
+    monkeypatch.setattr(export_eval, "decode_model", lambda data, source: ({}, rounded))
+    monkeypatch.setattr(export_eval, "evaluate_images", lambda *a, **k: renders.append(1) or ref)
+    res = compressed_results(loaded, tmp_path / "m2.drnf", ref)
+    assert renders == [1] and res["compressed_rendered"]
 
 
 # ----------------------------------------------------------------------------------------------- other planes
