@@ -15,7 +15,7 @@ from darenerf_plugin.engine.optim import build_optimizer
 from darenerf_plugin.fields.base import FieldContext
 from darenerf_plugin.planes.dare import DarePlaneConfig, DarePlanes
 from darenerf_plugin.planes.dense import DensePlaneConfig
-from darenerf_plugin.planes.masks import mask_loss, straight_through_mask
+from darenerf_plugin.planes.masks import mask_loss, straight_through_mask, straight_through_mask_reference
 
 
 def planes(seed=0, shapes=((3, 16, 12), (2, 8, 20)), dtype=torch.float64):
@@ -78,6 +78,28 @@ def test_straight_through_mask_gradients_equal_their_formula():
     torch.testing.assert_close(gv, cot * s)
     torch.testing.assert_close(gm, cot * v.detach() * s * (1 - s))
     torch.testing.assert_close(mask_loss([m]), m.sum())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_straight_through_mask_is_its_reference_to_the_bit(dtype):
+    """The one-pass mask gives MWN's expression's values and gradients bit for bit (signed zeros aside), on a
+    subband-shaped tensor with kept, pruned and zero logits, with and without a gradient for the values."""
+    g = torch.Generator().manual_seed(3)
+    shape = (1, 3, 6, 10, 12, 2)
+    v0 = torch.randn(shape, generator=g, dtype=dtype) * 3
+    m0 = torch.randn(shape, generator=g, dtype=dtype) * 2
+    m0.view(-1)[::17] = 0.0
+    cot = torch.randn(shape, generator=g, dtype=dtype)
+    results = []
+    for fn in (straight_through_mask, straight_through_mask_reference):
+        v, m = v0.clone().requires_grad_(), m0.clone().requires_grad_()
+        out = fn(v, m)
+        results.append((out.detach(), *torch.autograd.grad(out, (v, m), cot)))
+    for a, b in zip(*results):
+        assert torch.equal(a, b)
+    m = m0.clone().requires_grad_()
+    (gm,) = torch.autograd.grad(straight_through_mask(v0, m), (m,), cot)  # values without a gradient
+    assert torch.equal(gm, results[1][2])
 
 
 def test_masked_planes_start_fully_kept_and_report_the_mask_loss():
