@@ -24,6 +24,11 @@ class InstantiateConfig:
     # Bound by @builds; a ClassVar so that it is neither a dataclass field nor a CLI flag nor serialised.
     _target: ClassVar[Callable[..., Any] | None] = None
 
+    def inert_fields(self) -> tuple[str, ...]:
+        """Fields whose value changes nothing given the others (e.g. a mask weight without masks). Comparisons of
+        configs by their results (the report's reuse of a finished variant) leave them out."""
+        return ()
+
     def setup(self, **kwargs: Any) -> Any:
         """Build the configured object: ``target(self, **kwargs)``."""
         target = type(self).__dict__.get("_target") or type(self)._target

@@ -78,6 +78,11 @@ class DarePlaneConfig(PlaneParamConfig):
     def size_multiple(self) -> int:
         return 2 ** self.levels
 
+    def inert_fields(self) -> tuple[str, ...]:
+        """Without masks the mask settings change nothing; with one level the q-shift filters are never used."""
+        out = () if self.masks else ("mask_weight", "mask_lowpass", "mask_init")
+        return out + (("qshift",) if self.levels == 1 else ())
+
     def __post_init__(self) -> None:
         if not 1 <= self.levels <= 6:
             raise ValueError(f"levels must be in 1..6, got {self.levels}")
