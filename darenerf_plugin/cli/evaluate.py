@@ -32,7 +32,8 @@ class EvalArgs:
     compressed: bool = False
     """Also write the compressed model file (<run>/model.drnf, as darenerf-export) and evaluate the model rebuilt
     from it: results.model_bytes_compressed, results.psnr_compressed (rendered again only where its decoded planes
-    differ) and, for masked models, results.mask_kept_fraction. Without it nothing but the JSON is written;
+    differ), results.model_file (the file's format version and bit depths) and, for masked models,
+    results.mask_kept_fraction. Without it nothing but the JSON is written;
     DaReNeRF-S still reports its compressed size and kept fraction (encoded in memory, not rendered)."""
     render_output: Path | None = None
     """Also write every test view's renders to this folder (test/<name>.png beside <name>_gt.png, test/depth/,
@@ -46,7 +47,7 @@ def main(args: EvalArgs) -> Path:
     from darenerf_plugin.engine.evaluate import ALL_METRICS, eval_json, evaluate_images, write_eval
     from darenerf_plugin.engine.loading import load_run
     from darenerf_plugin.errors import NonFiniteRender
-    from darenerf_plugin.export.evaluation import compressed_results, compressed_summary, is_masked
+    from darenerf_plugin.export.evaluation import compressed_results, compressed_summary, file_settings, is_masked
     from darenerf_plugin.export.model_file import SUFFIX
 
     for name, problem in ray_chunk("chunk", args.chunk):
@@ -77,7 +78,8 @@ def main(args: EvalArgs) -> Path:
         extra = compressed_results(loaded, run / f"model{SUFFIX}", ev, chunk=args.chunk)
     elif is_masked(model):
         summary = compressed_summary(model, loaded.config.method_name, loaded.step)
-        extra = {"model_bytes_compressed": summary.file_bytes, "mask_kept_fraction": summary.kept_fraction}
+        extra = {"model_bytes_compressed": summary.file_bytes, "mask_kept_fraction": summary.kept_fraction,
+                 "model_file": file_settings()}
     result = eval_json(loaded, ev, extra_results=extra)
     out = args.output or run / "eval.json"
     write_eval(result, out)

@@ -15,8 +15,8 @@ PROG = "darenerf-export"
 
 @dataclasses.dataclass
 class ExportArgs:
-    """Write the compressed model file of a trained run: kept DTCWT coefficients quantised per tensor (lowpass 7,
-    highpass 6 bits; dense planes and lines 8), masks and the occupancy grid bit-packed, networks in fp16, small
+    """Write the compressed model file of a trained run: kept DTCWT coefficients quantised per tensor (lowpass 6,
+    highpass 5 bits; dense planes and lines 8), masks and the occupancy grid bit-packed, networks in fp16, small
     buffers as they are, all lzma-coded (the format is documented in darenerf_plugin/export/model_file.py).
     darenerf-eval reports its size and the PSNR of the reloaded model."""
 
@@ -28,11 +28,12 @@ class ExportArgs:
     """Where to load the model (the file is written from CPU tensors either way)."""
     bits: int = 8
     """Bits per quantised dense texel (HexPlane / TensoRF planes) and line value (1..16)."""
-    lowpass_bits: int | None = 7
+    lowpass_bits: int | None = 6
     """Bits of the DTCWT lowpass coefficients (1..16; None: --bits)."""
-    highpass_bits: int | None = 6
+    highpass_bits: int | None = 5
     """Bits of the DTCWT highpass (oriented subband) coefficients (1..16; None: --bits). These defaults cost
-    0.011 dB or less against 8 / 8 on the runs measured (BENCHMARKS.md, "Model file version 2")."""
+    0.001-0.032 dB against the fp32 model on the DaReNeRF-S runs measured, 0.027-0.047 dB on dense DaReNeRF
+    (BENCHMARKS.md, "Model file version 2")."""
     values_codec: Literal["lzma", "zlib", "raw"] = "lzma"
     """Entropy coder of the quantised codes; raw = one byte per kept coefficient (the paper's "8-bit*" size)."""
     network_bits: Literal[8, 16, 32] = 16

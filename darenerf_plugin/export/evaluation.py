@@ -13,6 +13,8 @@ import torch
 from darenerf_plugin.engine.checkpoint import load_model_state
 from darenerf_plugin.engine.evaluate import ImageEvaluation, evaluate_images
 from darenerf_plugin.export.model_file import (
+    VERSION,
+    ExportOptions,
     ExportSummary,
     decode_model,
     encode_model,
@@ -27,6 +29,14 @@ def is_masked(model: torch.nn.Module) -> bool:
     """Whether the model's planes are DTCWT coefficients with DaReNeRF-S masks."""
     found = find_plane_param(model)
     return found is not None and isinstance(found[1], DarePlanes) and bool(found[1].config.masks)
+
+
+def file_settings(options: ExportOptions | None = None) -> dict[str, Any]:
+    """How a model file is written (``results.model_file`` of darenerf-eval): its format version and bit depths,
+    so that sizes and PSNRs measured under different defaults are told apart."""
+    o = options or ExportOptions()
+    return {"version": VERSION, "lowpass_bits": o.bits_of("lowpass"), "highpass_bits": o.bits_of("highpass"),
+            "bits": o.bits, "network_bits": o.network_bits, "values_codec": o.values_codec}
 
 
 def compressed_summary(model: torch.nn.Module, method: str = "", step: int = 0) -> ExportSummary:
@@ -77,11 +87,13 @@ def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chun
 
     Returns:
         ``model_bytes_compressed`` (file size), ``psnr_compressed`` (mean test PSNR of the rebuilt model, over the
-        images of ``reference``), ``compressed_rendered`` (whether it was rendered) and, for masked models,
+        images of ``reference``), ``compressed_rendered`` (whether it was rendered), ``model_file``
+        (:func:`file_settings`) and, for masked models,
         ``mask_kept_fraction`` (kept / all plane coefficients, an unmasked lowpass counting as kept).
     """
     model = loaded.pipeline.model
-    summary = write_model_file(model, path, method=loaded.config.method_name, step=loaded.step)
+    options = ExportOptions()
+    summary = write_model_file(model, path, method=loaded.config.method_name, step=loaded.step, options=options)
     _, state = decode_model(path.read_bytes(), source=str(path))
     before = _rendered_state(model)
     with _restored(model):
@@ -95,7 +107,7 @@ def compressed_results(loaded: Any, path: Path, reference: ImageEvaluation, chun
             ids = [r["id"] for r in reference.rows]
             psnr = evaluate_images(model, loaded.pipeline.datamanager, ids, ("psnr",), chunk=chunk).means()["psnr"]
     out: dict[str, Any] = {"model_bytes_compressed": summary.file_bytes, "psnr_compressed": psnr,
-                           "compressed_rendered": not same}
+                           "compressed_rendered": not same, "model_file": file_settings(options)}
     if summary.masked:
         out["mask_kept_fraction"] = summary.kept_fraction
     return out

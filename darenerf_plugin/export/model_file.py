@@ -7,7 +7,7 @@ What is stored (following MWN's ``compress.py``; paper tables S3-S6 count "8-bit
   scenes (``PlaneField.lines``, the 1-D factors of TensoRF's VM; MWN keeps them fp32, quantising them changed
   no PSNR measured and took about 45 kB off a shelf file), quantised per tensor with the tensor's float32
   minimum and step (:func:`codec.quantize`): dense texels and lines to ``ExportOptions.bits`` (8, the paper's
-  "8-bit"), the DTCWT lowpass to 7 and highpass to 6 bits (``lowpass_bits`` / ``highpass_bits``, measured in
+  "8-bit"), the DTCWT lowpass to 6 and highpass to 5 bits (``lowpass_bits`` / ``highpass_bits``, measured in
   :class:`ExportOptions`). Coefficients that the DaReNeRF-S mask prunes
   are not stored at all; only the kept ones are quantised (so the range is that of the kept values). The codes
   are then lzma-coded (lossless; ``ExportOptions.values_codec="raw"`` stores one byte per kept coefficient, the
@@ -138,12 +138,15 @@ class ExportOptions:
             "8-bit").
         lowpass_bits: bits of the DTCWT lowpass tensors (None: ``bits``).
         highpass_bits: bits of the DTCWT highpass (oriented subband) tensors (None: ``bits``). The DTCWT
-            tensors get fewer bits than the paper's 8 because they are most of the file and the bits cost next to
-            nothing: the file's test PSNR at lowpass 7 / highpass 6 against 8 / 8 (``benchmarks/diag_model_file.py``,
-            BENCHMARKS.md "Model file version 2"): DaReNeRF-S on the LLFF shelf (lambda_m 4.2e-10) -0.004 dB with
-            a file 13 % smaller, on D-NeRF twister -0.001 dB (11 %), dense DaReNeRF on the shelf -0.011 dB
-            (38 %) and on the studio video (7500 steps) -0.005 dB (37 %). One bit fewer each (6 / 5) costs
-            another 0.005-0.035 dB there.
+            tensors get fewer bits than the paper's 8: they are most of the file, and at DaReNeRF-S's sizes a bit
+            of depth is a cheaper way to a smaller file than pruning more (``benchmarks/diag_model_file.py``;
+            BENCHMARKS.md "Model file version 2", "DaReNeRF-S on LLFF-format scenes"). On the LLFF shelf,
+            DaReNeRF-S at lambda_m 3.8e-10 (three seeds), lowpass / highpass 7 / 6 -> 6 / 5 takes 83 kB (11.5 %)
+            off the file for 0.021 dB, where pruning more (lambda_m 4e-10) takes 81 kB for 0.066 dB and a bit
+            less again (5 / 5, at 4.2e-10) 35 kB for 0.041 dB. Against the fp32 model, 6 / 5 costs 0.001-0.032
+            dB on the DaReNeRF-S runs measured (shelf, the LLFF stills of both video rigs, D-NeRF twister, the
+            kitchen and studio videos; files 6-13 % smaller than at 7 / 6) and 0.027-0.047 dB on dense DaReNeRF
+            (shelf, studio video; 28-29 % smaller).
         values_codec: codec of the quantised codes. ``lzma`` gives the smallest file; ``raw`` stores one byte
             per kept coefficient, the "8-bit*" accounting of the paper's tables S3-S6.
         network_bits: storage of the networks (colour MLP, ``app_basis``, density weights): 16 = fp16 (a tensor
@@ -154,8 +157,8 @@ class ExportOptions:
     """
 
     bits: int = 8
-    lowpass_bits: int | None = 7
-    highpass_bits: int | None = 6
+    lowpass_bits: int | None = 6
+    highpass_bits: int | None = 5
     values_codec: codec.Codec = "lzma"
     network_bits: int = 16
 

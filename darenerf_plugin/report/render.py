@@ -133,6 +133,18 @@ def render_markdown(report: dict[str, Any]) -> str:
     if loads:
         lines.append(f"- 1-minute load average when each variant started (>{report['machine'].get('logical_cpus')}"
                      f" means other work shared the CPUs): {', '.join(loads)}")
+    files = []
+    for entry in report["variants"]:
+        for e in entry.get("evaluations", []):
+            mf = e.get("model_file")
+            desc = (f"version {mf.get('version')}, DTCWT lowpass {mf.get('lowpass_bits')} / highpass "
+                    f"{mf.get('highpass_bits')} bits, dense {mf.get('bits')}, networks {mf.get('network_bits')}, "
+                    f"{mf.get('values_codec')}") if isinstance(mf, dict) else None
+            if desc is not None and desc not in files:
+                files.append(desc)
+    if files:
+        lines.append(f"- compressed sizes: model file {'; '.join(files)}"
+                     + (" (**sizes measured with different file settings**)" if len(files) > 1 else ""))
     if not report.get("complete", False):
         lines.append("- **incomplete**: some variants have not finished (re-run the same command to resume)")
     lines.append("")

@@ -54,11 +54,10 @@ from typing import Any
 import torch
 
 from darenerf_plugin.configs import serialize
-from darenerf_plugin.engine.checkpoint import with_defaults
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.engine.evaluate import evenly_spaced
 from darenerf_plugin.errors import ConfigError, UserError
-from darenerf_plugin.export.evaluation import is_masked
+from darenerf_plugin.export.evaluation import file_settings, is_masked
 from darenerf_plugin.launch import build_config
 from darenerf_plugin.report import evaluation as ev
 from darenerf_plugin.report.edits import apply_all
@@ -152,24 +151,59 @@ def variant_config(variant: Variant, data: Path, settings: ReportSettings, run_d
     return cfg
 
 
-def fingerprint(variant: Variant, cfg: TrainConfig, settings: ReportSettings) -> dict[str, Any]:
-    """What a variant's results depend on; a stored entry is reused only when this is equal."""
+def _drop_inert(cfg: Any, d: Any) -> None:
+    """Remove from ``d`` (``cfg`` serialised) every field that a config node of ``cfg`` declares inert."""
+    if dataclasses.is_dataclass(cfg) and isinstance(d, dict):
+        inert = cfg.inert_fields() if hasattr(cfg, "inert_fields") else ()
+        for f in dataclasses.fields(cfg):
+            if f.name in inert:
+                d.pop(f.name, None)
+            elif f.name in d:
+                _drop_inert(getattr(cfg, f.name), d[f.name])
+    elif isinstance(cfg, (list, tuple)) and isinstance(d, list):
+        for c, x in zip(cfg, d):
+            _drop_inert(c, x)
+
+
+def comparable_config(cfg: TrainConfig) -> dict[str, Any]:
+    """``cfg`` serialised without the fields that cannot change a variant's results: output and logging
+    settings, and the fields its components declare inert (a dense DaReNeRF's mask weight)."""
     c = serialize.to_dict(cfg)
+    _drop_inert(cfg, c)
     for k in _FREE_FIELDS:
         c.pop(k, None)
-    return {"variant": variant.describe(), "config": c, "budgets": list(settings.budgets),
-            "steps": list(settings.steps), "eval_images": settings.eval_images,
-            "final_images": settings.final_images, "lpips": settings.lpips, "compressed": settings.compressed,
-            "compressed_every": settings.compressed_every}
+    return c
+
+
+def _measures_file(cfg: TrainConfig, settings: ReportSettings) -> bool:
+    """Whether the variant's evaluations measure a model file (``compressed``: all, or masked and its planes are)."""
+    planes = getattr(getattr(cfg.model, "field", None), "planes", None)
+    return settings.compressed == "all" or (settings.compressed == "masked" and bool(getattr(planes, "masks", False)))
+
+
+def fingerprint(variant: Variant, cfg: TrainConfig, settings: ReportSettings) -> dict[str, Any]:
+    """What a variant's results depend on; a stored entry is reused only when this is equal. A variant whose sizes
+    come from a model file depends on how the file is written too (its bit depths)."""
+    c = comparable_config(cfg)
+    fp = {"variant": variant.describe(), "config": c, "budgets": list(settings.budgets),
+          "steps": list(settings.steps), "eval_images": settings.eval_images,
+          "final_images": settings.final_images, "lpips": settings.lpips, "compressed": settings.compressed,
+          "compressed_every": settings.compressed_every}
+    if _measures_file(cfg, settings):
+        fp["model_file"] = file_settings()
+    return fp
 
 
 def stored_fingerprint(fp: dict[str, Any]) -> dict[str, Any]:
-    """A stored entry's fingerprint with its config read back through TrainConfig (``with_defaults``), so that a
-    config field added since the entry was written takes its default and is no difference; one that really
-    differs still is."""
-    config = with_defaults(fp.get("config", {}))
-    for k in _FREE_FIELDS:
-        config.pop(k, None)
+    """A stored entry's fingerprint with its config read back through TrainConfig, so that a config field added
+    since the entry was written takes its default and is no difference (as ``with_defaults`` does for a run), and
+    inert fields are left out as in :func:`fingerprint`; one that really differs still is. A config that does not
+    read back (a field since removed) is compared as it is."""
+    saved = fp.get("config", {})
+    try:
+        config = comparable_config(serialize.from_dict(TrainConfig, saved))
+    except ConfigError:
+        config = {k: v for k, v in saved.items() if k not in _FREE_FIELDS} if isinstance(saved, dict) else saved
     return {**fp, "config": config}
 
 
@@ -370,6 +404,7 @@ class VariantRunner:
             "per_image": ev.per_image_columns(res),
             "dense_bytes": size["dense_bytes"], "kept_bytes": size["kept_bytes"], "sparsity": size["sparsity"],
             "compressed_bytes": comp, "compressed_error": comp_err,
+            "model_file": file_settings() if comp is not None else None,
             "eval_seconds": t_eval, "render_seconds": res.render_seconds, "export_seconds": t_eval - t_images,
         }
         if stop_reason is not None:

@@ -177,7 +177,7 @@ def test_masked_run_round_trips_and_renders_like_the_fp32_model(masked_run, tmp_
         load_model_file(model, tmp_path / f"{name}.drnf", method="darenerf-s")
         errors[name] = (render_image(loaded) - rgb32).abs().max().item()
     assert errors["m8"] < 2e-3 and errors["m16"] < 1e-5 and errors["m16"] < errors["m8"] / 20
-    assert errors["m"] < 8e-3  # lowpass 7 / highpass 6 bits: up to 4x the 8-bit step
+    assert errors["m"] < 8e-3  # lowpass 6 / highpass 5 bits: steps 4x / 8x the 8-bit one
 
 
 def test_export_and_eval_clis_report_size_kept_fraction_and_compressed_psnr(masked_run, capsys):
@@ -198,11 +198,19 @@ def test_export_and_eval_clis_report_size_kept_fraction_and_compressed_psnr(mask
     assert not out.exists() and "psnr_compressed" not in r
     assert r["model_bytes_compressed"] == exported < r["model_bytes_dense"]
     assert 0.45 < r["mask_kept_fraction"] < 0.55
+    settings_in_memory = r["model_file"]
 
     eval_cli.main(eval_cli.EvalArgs(run=masked_run, compressed=True))
     r = json.loads((masked_run / "eval.json").read_text())["results"]
     assert r["model_bytes_compressed"] == out.stat().st_size == exported
     assert 0.45 < r["mask_kept_fraction"] < 0.55
+    # the JSON says how the file was written: the header's version and the bits of its quantised entries
+    header = read_model_file(out).header
+    bits = {e["bits"] for e in header["tensors"] if e["kind"] == "quantized"}
+    assert r["model_file"]["version"] == header["version"] == 2
+    assert (r["model_file"]["lowpass_bits"], r["model_file"]["highpass_bits"]) == (6, 5)
+    assert {6, 5} <= bits <= {6, 5, r["model_file"]["bits"]}  # dense lines, if any, at ``bits``
+    assert r["model_file"] == settings_in_memory
     assert math.isfinite(r["psnr_compressed"]) and abs(r["psnr_compressed"] - r["psnr"]) < 0.05
 
 
@@ -438,9 +446,9 @@ def test_version_1_files_are_still_read(dynamic_scene, monkeypatch):
 
 @pytest.mark.parametrize("method,kind", [("darenerf", "static"), ("darenerf", "dynamic"), ("tensorf", "static")])
 def test_each_role_gets_its_bit_depth(method, kind, static_scene, dynamic_scene):
-    """DTCWT lowpass 7 and highpass 6 bits, dense texels and lines 8 (defaults), each overridable."""
+    """DTCWT lowpass 6 and highpass 5 bits, dense texels and lines 8 (defaults), each overridable."""
     model = build_model(method, static_scene if kind == "static" else dynamic_scene)
-    expect = {"lowpass": 7, "highpass": 6, "texels": 8, "lines": 8}
+    expect = {"lowpass": 6, "highpass": 5, "texels": 8, "lines": 8}
     for options, want in [(ExportOptions(), expect),
                           (ExportOptions(bits=5, lowpass_bits=None, highpass_bits=4),
                            {"lowpass": 5, "highpass": 4, "texels": 5, "lines": 5})]:

@@ -176,6 +176,50 @@ def test_results_recorded_before_a_config_field_existed_are_reused(report_run, t
                    quiet=True, render=False)
 
 
+def test_settings_that_change_nothing_do_not_make_results_differ(report_run, tmp_path):
+    """A dense DaReNeRF's results depend neither on the mask settings (it has no masks) nor, at one wavelet level,
+    on the q-shift filters: a stored entry that differs only there is reused. Turning the masks on is a real
+    difference, and is refused, naming the field."""
+    import shutil
+
+    scene, out, variants, report = report_run
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    entry_path = old / "runs" / "darenerf" / "report_entry.json"
+    entry = json.loads(entry_path.read_text())
+    planes = entry["fingerprint"]["config"]["model"]["field"]["planes"]
+    assert planes["_type"] == "planes/dare" and planes["masks"] is False and planes["levels"] == 1
+    assert "mask_weight" not in planes and "qshift" not in planes  # stored without them
+    planes.update(mask_weight=123.0, mask_init=-4.0, qshift="qshift_d")
+    entry_path.write_text(json.dumps(entry))
+    again = run_report("compare", "test report", MODES["compare"].summary_columns, scene, old, variants,
+                       settings(), quiet=True, render=False)
+    assert [v["evaluations"] for v in again["variants"]] == [v["evaluations"] for v in report["variants"]]
+    assert all(v["sessions"] == 1 for v in again["variants"])
+    planes["masks"] = True
+    entry_path.write_text(json.dumps(entry))
+    with pytest.raises(UserError, match=r"different settings.*config\.model\.field\.planes\.mask_init"):
+        run_report("compare", "test report", MODES["compare"].summary_columns, scene, old, variants, settings(),
+                   quiet=True, render=False)
+
+
+def test_the_mask_settings_of_masked_planes_are_compared():
+    """With masks on, the mask weight is part of what a variant's results depend on."""
+    from darenerf_plugin.engine.train_config import TrainConfig
+    from darenerf_plugin.planes.dare import DarePlaneConfig
+    from darenerf_plugin.report.runner import comparable_config
+
+    def planes(**kw):
+        cfg = TrainConfig()
+        cfg.model.field.planes = DarePlaneConfig(**kw)
+        return comparable_config(cfg)["model"]["field"]["planes"]
+
+    assert planes(masks=True, mask_weight=1e-9) != planes(masks=True, mask_weight=2e-9)
+    assert planes(masks=False, mask_weight=1e-9) == planes(masks=False, mask_weight=2e-9)
+    assert planes(levels=2, qshift="qshift_a") != planes(levels=2, qshift="qshift_b")
+    assert planes(levels=1, qshift="qshift_a") == planes(levels=1, qshift="qshift_b")
+
+
 def test_an_interrupted_variant_resumes_from_its_last_evaluation(tmp_path_factory, monkeypatch):
     scene = _scene(tmp_path_factory)
     out = tmp_path_factory.mktemp("resume") / "out"
@@ -217,6 +261,13 @@ def test_max_steps_before_the_budget_ends_the_variant(tmp_path_factory):
     assert all(e["checkpoint"] for e in entry["evaluations"])
     md = (out / render.MD_FILE).read_text()
     assert "†" in md and "budget not reached" in md
+    # the sizes say how the file was written, and so does the fingerprint: sizes measured under other bit
+    # depths are not reused
+    from darenerf_plugin.export.evaluation import file_settings
+
+    assert all(e["model_file"] == file_settings() for e in entry["evaluations"])
+    assert entry["fingerprint"]["model_file"] == file_settings()
+    assert "- compressed sizes: model file version 2, DTCWT lowpass 6 / highpass 5 bits, dense 8" in md
 
 
 # ------------------------------------------------------------------------------------------------- ablation configs
