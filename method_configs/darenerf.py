@@ -29,12 +29,14 @@ MASK_WEIGHT = {"dynamic": 1e-11, "static": 2.5e-11}
 # 99.9 % on toys at step 1000 and 99.6 % on kitchen after all 2500 steps.
 QUICK_MASK_RATE = 2.8e-11
 # LLFF: the product 2.8e-11 (1.4e-9 at lr 0.02) over-prunes every LLFF-format scene measured; 7.6e-12 (3.8e-10 at
-# 0.02) keeps them near the goal (model-file version 2, `darenerf-eval --run RUN --compressed`, against DaReNeRF of the same seed): the shelf
-# at 1.4e-9 -2.03 dB at 0.31 %, at 3.8e-10 -0.25 +- 0.01 dB at 1.06 % (three seeds; 4.2e-10 -0.36 +- 0.04 dB at
-# 0.86 %); the stills of the two video rigs (benchmarks/make_rig_still.py, frame 0, seed 0) at 1.4e-9 kitchen
-# -0.92 dB at 0.32 %, studio -0.34 dB at 0.20 %, at 3.8e-10 kitchen +0.38 dB at 0.76 %, studio +3.58 dB at
-# 0.77 % (5 training views: the masks regularise what dense planes overfit; BENCHMARKS.md, "DaReNeRF-S on
-# LLFF-format scenes").
+# 0.02) keeps them at the goal, inside it on the shelf in three seeds of four and on both stills (`darenerf-eval
+# --run RUN --compressed`, against DaReNeRF of the same seed; the model file's default 6 / 5 bits): the shelf at
+# 1.4e-9 -2.03 dB at 0.31 % (7 / 6 bits), at 3.8e-10 -0.27 +- 0.01 dB at 0.94 % (seeds 0-2; the shelf report's
+# seed 42 at two threads -0.38 dB at 0.92 %; 4e-10 at 7 / 6 bits -0.31 +- 0.04 dB at 0.94 %); the stills of the
+# two video rigs (benchmarks/make_rig_still.py, frame 0, seed 0) at 1.4e-9 kitchen -0.92 dB at 0.32 %, studio
+# -0.34 dB at 0.20 % (7 / 6 bits), at 3.8e-10 kitchen +0.36 dB at 0.69 %, studio +3.58 dB at 0.72 % (5 training
+# views: the masks regularise what dense planes overfit; BENCHMARKS.md, "DaReNeRF-S on LLFF-format scenes", "The
+# bit depths against the mask weight").
 QUICK_MASK_RATE_BY_FAMILY = {"llff": 7.6e-12}
 
 
