@@ -1,7 +1,10 @@
 """DaReNeRF-S's step with the one-pass straight-through mask against MWN's expression, in one process.
 
+The one-pass mask runs through the compiled CPU kernel (``kernels/mask_cpu.cpp``) and, as a third case, through
+its PyTorch ops.
+
 A finished DaReNeRF-S run (and, optionally, a DaReNeRF run for the step ratio) is resumed from its newest
-checkpoint (copies in a temporary folder; the runs are not touched), and its steps alternate between the two mask
+checkpoint (copies in a temporary folder; the runs are not touched), and its steps alternate between the mask
 implementations (``planes.masks.straight_through_mask`` and ``straight_through_mask_reference``, which give the
 same values and gradients to the bit, so the trajectory is one run's): machine load hits both alike. Reported
 are the median step of each and the median of the per-round ratios.
@@ -47,14 +50,19 @@ def measure(run: Path, dense: Path | None, rounds: int, warmup: int, threads: in
 
     torch.set_num_threads(threads)
     work = Path(tempfile.mkdtemp(prefix="bench_mask_step_"))
-    variants = {"one-pass": masks.straight_through_mask, "reference": masks.straight_through_mask_reference}
+    native_check = masks._native
+    # (mask function, whether the compiled kernel may take it)
+    variants = {"one-pass": (masks.straight_through_mask, True),
+                "one-pass, PyTorch ops": (masks.straight_through_mask, False),
+                "reference": (masks.straight_through_mask_reference, False)}
     times: dict[str, list[float]] = {k: [] for k in (*variants, *(["darenerf"] if dense else []))}
     try:
         masked = _trainer(run, work / "s", threads)
         plain = _trainer(dense, work / "d", threads) if dense is not None else None
         for r in range(warmup + rounds):
-            for name, fn in variants.items():
+            for name, (fn, compiled) in variants.items():
                 dare.straight_through_mask = fn
+                masks._native = native_check if compiled else (lambda *_: False)
                 t = _step(masked)
                 if r >= warmup:
                     times[name].append(t)
@@ -64,6 +72,7 @@ def measure(run: Path, dense: Path | None, rounds: int, warmup: int, threads: in
                     times["darenerf"].append(t)
     finally:
         dare.straight_through_mask = masks.straight_through_mask
+        masks._native = native_check
         shutil.rmtree(work, ignore_errors=True)
     med = {k: 1e3 * statistics.median(v) for k, v in times.items()}
     out: dict[str, Any] = {"run": str(run), "dense": str(dense) if dense else None, "threads": threads,
@@ -75,6 +84,10 @@ def measure(run: Path, dense: Path | None, rounds: int, warmup: int, threads: in
             out[f"{name}_over_darenerf"] = statistics.median(
                 [a / b for a, b in zip(times[name], times["darenerf"])])
     return out
+
+
+def variants_of(res: dict[str, Any]) -> list[str]:
+    return [k for k in res["median_ms"] if k != "darenerf"]
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -91,7 +104,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for k, v in res["median_ms"].items():
         print(f"| {k} | {v:.1f} |")
     print(f"reference / one-pass (median per round): {res['reference_over_one_pass']:.3f}")
-    for k in ("one-pass", "reference"):
+    for k in variants_of(res):
         if f"{k}_over_darenerf" in res:
             print(f"DaReNeRF-S ({k}) / DaReNeRF: {res[f'{k}_over_darenerf']:.3f}")
     if args.json is not None:

@@ -1,7 +1,7 @@
 """The optional compiled CPU kernels: bilinear plane sampling (bilinear_cpu.cpp), the level-1 DTCWT
 (dtcwt_cpu.cpp), the video importance weights (importance_cpu.cpp), the occupancy-grid lookup
-(occupancy_cpu.cpp) and the TV loss with its gradient (tv_cpu.cpp), with the vector type of simd_cpu.cpp; each
-file says why it exists.
+(occupancy_cpu.cpp), the TV loss with its gradient (tv_cpu.cpp) and DaReNeRF-S's straight-through mask
+(mask_cpu.cpp), with the vector type of simd_cpu.cpp; each file says why it exists.
 
 It is compiled on first use with ``torch.utils.cpp_extension.load_inline`` (needs a C++ compiler and ninja;
 about 30 s on 2 cores, then cached under ``$TORCH_EXTENSIONS_DIR``). If compilation is impossible the caller
@@ -34,7 +34,7 @@ from darenerf_plugin.utils.locks import FileLock, LockHeld
 
 _SOURCES = [Path(__file__).with_name(n)
             for n in ("simd_cpu.cpp", "bilinear_cpu.cpp", "dtcwt_cpu.cpp", "importance_cpu.cpp", "occupancy_cpu.cpp",
-                      "tv_cpu.cpp")]
+                      "tv_cpu.cpp", "mask_cpu.cpp")]
 
 
 def _ninja_on_path() -> None:
@@ -138,7 +138,8 @@ def load() -> Any | None:
             functions=["plane_sample", "plane_sample_backward", "plane_pair_sample", "plane_pair_sample_backward",
                        "plane_pair_sample_forward",
                        "dtcwt_l1_analysis", "dtcwt_l1_synthesis", "temporal_median_u8", "isg_weights",
-                       "ist_weights", "occupancy_query", "total_variation_fused"],
+                       "ist_weights", "occupancy_query", "total_variation_fused", "straight_through_forward",
+                       "straight_through_backward"],
             extra_cflags=CFLAGS,
             extra_ldflags=["-fopenmp"],
             verbose=False,

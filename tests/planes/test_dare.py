@@ -80,16 +80,26 @@ def test_straight_through_mask_gradients_equal_their_formula():
     torch.testing.assert_close(mask_loss([m]), m.sum())
 
 
+@pytest.mark.parametrize("path", ["native", "torch"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_straight_through_mask_is_its_reference_to_the_bit(dtype):
+def test_straight_through_mask_is_its_reference_to_the_bit(dtype, path, monkeypatch):
     """The one-pass mask gives MWN's expression's values and gradients bit for bit (signed zeros aside), on a
-    subband-shaped tensor with kept, pruned and zero logits, with and without a gradient for the values."""
+    subband-shaped tensor with kept, pruned and zero logits, with and without a gradient for the values: through
+    the compiled CPU kernel and through its PyTorch path."""
+    from darenerf_plugin.kernels import native
+    from darenerf_plugin.planes import masks
+
+    if path == "native" and not native.available():
+        pytest.skip("compiled CPU kernel unavailable")
+    if path == "torch":
+        monkeypatch.setattr(masks, "_native", lambda *_: False)
     g = torch.Generator().manual_seed(3)
     shape = (1, 3, 6, 10, 12, 2)
     v0 = torch.randn(shape, generator=g, dtype=dtype) * 3
     m0 = torch.randn(shape, generator=g, dtype=dtype) * 2
     m0.view(-1)[::17] = 0.0
     cot = torch.randn(shape, generator=g, dtype=dtype)
+    assert masks._native(v0, m0) == (path == "native")
     results = []
     for fn in (straight_through_mask, straight_through_mask_reference):
         v, m = v0.clone().requires_grad_(), m0.clone().requires_grad_()
