@@ -26,10 +26,11 @@ class _StraightThrough(torch.autograd.Function):
         values, logits = ctx.saved_tensors
         want_v, want_l = bool(ctx.needs_input_grad[0]), bool(ctx.needs_input_grad[1])
         soft = torch.sigmoid(logits)
-        if _native(values, logits):  # both products in one pass (kernels/mask_cpu.cpp), the same arithmetic
+        if _native(values, logits):  # both products in one pass (kernels/mask_cpu.cpp), the same arithmetic;
+            # a gradient not asked for comes back as None
             d_v, d_l = native.load().straight_through_backward(grad.contiguous(), values.contiguous(),
                                                                soft.contiguous(), want_v, want_l)
-            return (d_v if want_v else None), (d_l if want_l else None)
+            return d_v, d_l
         d_values = grad * soft if want_v else None
         # the op autograd uses for sigmoid: grad * soft * (1 - soft) in one pass, so both gradients are the
         # reference formula's to the bit
@@ -53,10 +54,9 @@ def straight_through_mask(values: Tensor, logits: Tensor) -> Tensor:
     that expression, which autograd runs in seven passes over every coefficient and four temporaries of their size
     forward. This is one pass forward (nothing kept but the inputs) and, after one sigmoid, one pass backward for
     both gradients, on CPU in ``kernels/mask_cpu.cpp`` (elsewhere the same arithmetic in PyTorch ops, two forward
-    and three backward): at the quick
-    LLFF preset's final grid a DaReNeRF-S step on the shelf is 1.30x faster (201 -> 155 ms; 167 ms with the
-    PyTorch ops; ``benchmarks/bench_mask_step.py``, BENCHMARKS.md "DaReNeRF-S's straight-through mask in one
-    pass"). The values are the reference's (for a kept coefficient, s >= 1/2, so v - v*s is exact and
+    and three backward): at the quick LLFF preset's final grid a DaReNeRF-S step on the shelf is 1.30x faster
+    (201 -> 155 ms; 167 ms with the PyTorch ops; ``benchmarks/bench_mask_step.py``, BENCHMARKS.md "DaReNeRF-S's
+    straight-through mask in one pass"). The values are the reference's (for a kept coefficient, s >= 1/2, so v - v*s is exact and
     v*s + (v - v*s) = v; a pruned one gives 0), the gradients the same ops.
     """
     return _StraightThrough.apply(values, logits)

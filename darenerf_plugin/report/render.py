@@ -102,6 +102,13 @@ def series(report: dict[str, Any]) -> dict[str, dict[str, list[float]]]:
 
 
 # ------------------------------------------------------------------------------------------------------ markdown
+def _file_description(mf: dict[str, Any]) -> str:
+    """One evaluation's model-file settings (``export.evaluation.file_settings``) in words."""
+    return (f"version {mf.get('version')}, DTCWT lowpass {mf.get('lowpass_bits')} / highpass "
+            f"{mf.get('highpass_bits')} bits, dense {mf.get('bits')}, networks {mf.get('network_bits')}, "
+            f"{mf.get('values_codec')}")
+
+
 def render_markdown(report: dict[str, Any]) -> str:
     st, sc = report["settings"], report["scene"]
     lk = _lpips_key(report)
@@ -133,15 +140,8 @@ def render_markdown(report: dict[str, Any]) -> str:
     if loads:
         lines.append(f"- 1-minute load average when each variant started (>{report['machine'].get('logical_cpus')}"
                      f" means other work shared the CPUs): {', '.join(loads)}")
-    files = []
-    for entry in report["variants"]:
-        for e in entry.get("evaluations", []):
-            mf = e.get("model_file")
-            desc = (f"version {mf.get('version')}, DTCWT lowpass {mf.get('lowpass_bits')} / highpass "
-                    f"{mf.get('highpass_bits')} bits, dense {mf.get('bits')}, networks {mf.get('network_bits')}, "
-                    f"{mf.get('values_codec')}") if isinstance(mf, dict) else None
-            if desc is not None and desc not in files:
-                files.append(desc)
+    files = list(dict.fromkeys(_file_description(e["model_file"]) for entry in report["variants"]
+                               for e in entry.get("evaluations", []) if isinstance(e.get("model_file"), dict)))
     if files:
         lines.append(f"- compressed sizes: model file {'; '.join(files)}"
                      + (" (**sizes measured with different file settings**)" if len(files) > 1 else ""))
