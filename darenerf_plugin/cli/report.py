@@ -95,7 +95,9 @@ class ReportArgs:
     format: str | None = None
     """Dataset format (default: detected)."""
     rerun: tuple[str, ...] = ()
-    """Variants whose stored results are discarded and trained again."""
+    """Variants whose stored results are discarded and trained again. Without it, results stored under other
+    settings are refused, naming the fields; sizes measured under other model-file settings (bit depths) are
+    re-encoded from the run's checkpoints instead, nothing retrained."""
     render_only: bool = False
     """Only re-render report.md and the plots from <output>/report.json."""
     quiet: bool = False

@@ -4,6 +4,7 @@ them at budget and step checkpoints, and render report.json into tables and plot
 * :mod:`.edits`: typed config edits (wavelet levels, level-1 filters, mask weight, training fraction).
 * :mod:`.modes`: report modes (compare, equal-time and the paper's ablations) and the baseline lookup.
 * :mod:`.runner`: the budget clock, checkpoint evaluations, the overhead allowance and resume.
+* :mod:`.remeasure`: a stored entry's model-file sizes brought to today's file settings from its checkpoints.
 * :mod:`.evaluation`: test metrics of a live model and model sizes.
 * :mod:`.render`: report.json -> report.md + PNG plots (the only renderer).
 """

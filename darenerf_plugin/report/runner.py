@@ -33,7 +33,8 @@ are written at the first and the final evaluation and every ``--checkpoint-every
 ``checkpoint_at_evals``). Re-running the same command skips finished variants and resumes an interrupted one
 from its last checkpoint (evaluations after that checkpoint are dropped and redone). Results made with
 different settings are never replaced silently: the command refuses and names the differing fields, unless the
-variant is named with ``--rerun``.
+variant is named with ``--rerun``. The one difference that needs no retraining is how the model file is written
+(its bit depths): those sizes are re-encoded from the run's checkpoints (:mod:`.remeasure`).
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ from darenerf_plugin.launch import build_config
 from darenerf_plugin.report import evaluation as ev
 from darenerf_plugin.report.edits import apply_all
 from darenerf_plugin.report.modes import Variant
+from darenerf_plugin.report.remeasure import differs_in_file_only, remeasure_model_files
 from darenerf_plugin.utils.io import atomic_write_text
 
 ENTRY_FILE = "report_entry.json"
@@ -526,6 +528,19 @@ class VariantRunner:
 
 
 # ------------------------------------------------------------------------------------------------------ a report
+def _remeasure(entry: dict[str, Any], fp: dict[str, Any], run_dir: Path, settings: ReportSettings,
+               say: Callable[[str], None]) -> None:
+    """The entry's results were made with other model-file settings only: its sizes are re-encoded from the
+    checkpoints (nothing is retrained) and the entry then carries today's settings."""
+    say("the model file is written differently since its sizes were measured; re-encoding them from checkpoints")
+    done, dropped = remeasure_model_files(entry, run_dir, settings.device, say)
+    entry["fingerprint"] = {k: v for k, v in entry["fingerprint"].items() if k != "model_file"}
+    if "model_file" in fp:
+        entry["fingerprint"]["model_file"] = fp["model_file"]
+    write_json(run_dir / ENTRY_FILE, entry)
+    say(f"{done} size(s) re-measured" + (f", {dropped} dropped (checkpoint no longer kept)" if dropped else ""))
+
+
 def new_entry(variant: Variant, fp: dict[str, Any], run_rel: str, cfg: TrainConfig) -> dict[str, Any]:
     return {"format": ENTRY_FORMAT, **variant.describe(), "slug": Path(run_rel).name, "run_dir": run_rel,
             "status": "running", "stop_reason": None, "max_steps": cfg.max_steps, "sessions": 0,
@@ -570,12 +585,15 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
         entry = read_entry(run_dir / ENTRY_FILE)
         wanted = v.name in rerun or slug(v.name) in rerun
         stored = stored_fingerprint(entry["fingerprint"]) if entry is not None else None
+        file_only = False
         if stored is not None and not wanted and stored != fp:
             diff = diff_paths(stored, fp)
-            raise UserError(f"{run_dir} holds results of {v.name!r} made with different settings (they differ in "
-                            f"{', '.join(diff[:5])}{' ...' if len(diff) > 5 else ''}); pass --rerun {v.name!r} "
-                            f"to discard them, or choose another --output")
-        plans.append((v, cfg, fp, run_dir, run_rel, entry, wanted))
+            file_only = differs_in_file_only(diff)
+            if not file_only:
+                raise UserError(f"{run_dir} holds results of {v.name!r} made with different settings (they differ in "
+                                f"{', '.join(diff[:5])}{' ...' if len(diff) > 5 else ''}); pass --rerun {v.name!r} "
+                                f"to discard them, or choose another --output")
+        plans.append((v, cfg, fp, run_dir, run_rel, entry, wanted, file_only))
     header = {
         "format": REPORT_FORMAT, "mode": mode, "title": title, "summary_columns": list(summary_columns),
         "baseline": baseline,
@@ -598,11 +616,13 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
         return report
 
     with Progress(quiet=quiet) as progress:
-        for i, (v, cfg, fp, run_dir, run_rel, entry, wanted) in enumerate(plans):
+        for i, (v, cfg, fp, run_dir, run_rel, entry, wanted, file_only) in enumerate(plans):
             label = f"[{i + 1}/{len(plans)}] {v.name}"
             if wanted and run_dir.exists():
                 shutil.rmtree(run_dir)
                 entry = None
+            if entry is not None and file_only:
+                _remeasure(entry, fp, run_dir, settings, lambda s, lb=label: progress.line(f"[report] {lb}: {s}"))
             if entry is not None and entry["status"] == "finished":
                 progress.line(f"[report] {label}: finished earlier, reusing {run_rel}/{ENTRY_FILE}")
                 entries.append(entry)

@@ -270,6 +270,48 @@ def test_max_steps_before_the_budget_ends_the_variant(tmp_path_factory):
     assert "- compressed sizes: model file version 2, DTCWT lowpass 6 / highpass 5 bits, dense 8" in md
 
 
+def test_sizes_measured_under_other_file_settings_are_re_encoded_not_retrained(tmp_path_factory):
+    """An entry whose only difference is how the model file is written (here: written before the file settings
+    were recorded, with a size no longer right) is not refused: its sizes are re-encoded from the checkpoints
+    still on disk, one whose checkpoint is gone loses its size and says why, and nothing is retrained. Another
+    difference next to it is still refused."""
+    from darenerf_plugin.export.evaluation import file_settings
+    from darenerf_plugin.report.remeasure import GONE
+
+    scene = _scene(tmp_path_factory)
+    out = tmp_path_factory.mktemp("refile") / "out"
+    variants = [Variant("hexplane", "hexplane")]
+    kw = dict(budgets=(1000.0,), steps=(2,), max_steps=4, compressed="all")
+    (entry,) = run_report("compare", "t", (), scene, out, variants, settings(**kw), quiet=True,
+                          render=False)["variants"]
+    sizes = [e["compressed_bytes"] for e in entry["evaluations"]]
+    entry_path = out / "runs/hexplane/report_entry.json"
+    old = json.loads(entry_path.read_text())
+    del old["fingerprint"]["model_file"]
+    for e in old["evaluations"]:
+        del e["model_file"]
+        e["compressed_bytes"] = 12345  # as if measured under other bit depths
+    entry_path.write_text(json.dumps(old))
+    (out / "runs/hexplane" / old["evaluations"][0]["checkpoint"]).unlink()  # pruned by keep_checkpoints
+    with pytest.raises(UserError, match=r"different settings \(they differ in budgets, model_file\)"):
+        run_report("compare", "t", (), scene, out, variants, settings(**{**kw, "budgets": (999.0,)}), quiet=True,
+                   render=False)
+    assert json.loads(entry_path.read_text()) == old  # a refusal changes nothing
+    (again,) = run_report("compare", "t", (), scene, out, variants, settings(**kw), quiet=True,
+                          render=False)["variants"]
+    first, final = again["evaluations"]
+    assert again["sessions"] == 1 and again["timing"] == entry["timing"]  # not retrained
+    assert final["compressed_bytes"] == sizes[1] and final["model_file"] == file_settings()
+    assert final["compressed_error"] is None and final["psnr"] == entry["evaluations"][1]["psnr"]
+    assert first["compressed_bytes"] is None and first["model_file"] is None and first["compressed_error"] == GONE
+    assert again["fingerprint"] == entry["fingerprint"]
+    assert json.loads(entry_path.read_text()) == again
+    # the next run finds nothing to do
+    (third,) = run_report("compare", "t", (), scene, out, variants, settings(**kw), quiet=True,
+                          render=False)["variants"]
+    assert third == again
+
+
 # ------------------------------------------------------------------------------------------------- ablation configs
 @pytest.fixture(scope="module")
 def dyn_scene(tmp_path_factory):
