@@ -92,6 +92,10 @@ class ReportArgs:
     checkpoint_at_evals: bool = False
     """Checkpoint at every evaluation for a finer resume (default: the first and the final evaluation, and the
     trainer's --checkpoint-every)."""
+    turns: float = 0.0
+    """Train the variants in turns of this many seconds of training each (e.g. 10) instead of one after the other:
+    the machine's speed drifting during the report then meets every variant alike, which equal-time figures and
+    step-cost ratios need. Results are those of the variants trained alone; every variant is held in memory."""
     format: str | None = None
     """Dataset format (default: detected)."""
     rerun: tuple[str, ...] = ()
@@ -117,7 +121,7 @@ def settings_from(args: ReportArgs, train_args: list[str]):
                           eval_images=args.eval_images, final_images=args.final_images, lpips=args.lpips,
                           max_overhead=args.max_overhead, eval_chunk=args.eval_chunk, data_format=args.format,
                           compressed=args.compressed, compressed_every=args.compressed_every,
-                          checkpoint_at_evals=args.checkpoint_at_evals)
+                          checkpoint_at_evals=args.checkpoint_at_evals, turns=args.turns)
 
 
 def modes_baseline(ctx) -> str | None:

@@ -123,6 +123,9 @@ def render_markdown(report: dict[str, Any]) -> str:
     lines.append(f"- preset `{st['preset']}`, max_steps {st['max_steps'] if st['max_steps'] is not None else 'preset'}"
                  f", seed {st['seed']}, device `{st['device']}`, threads {st['threads'] or 'default'}"
                  + (f", extra flags `{' '.join(st['train_args'])}`" if st["train_args"] else ""))
+    if st.get("turns"):  # (without turns the variants trained one after the other here, or in other commands)
+        lines.append(f"- variants trained in turns of {st['turns']:g} s of training each (the machine's drift met "
+                     f"alike)")
     lines.append(f"- evaluation: {st['eval_images']} test images per checkpoint (the curve subset), final: "
                  f"{st['final_images'] or 'all'}; LPIPS {', '.join(st['lpips_nets']) or 'off'}"
                  + "".join(f" (LPIPS-{n} unavailable: {why})" for n, why in st["lpips_unavailable"].items()))

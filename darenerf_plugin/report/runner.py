@@ -35,6 +35,13 @@ from its last checkpoint (evaluations after that checkpoint are dropped and redo
 different settings are never replaced silently: the command refuses and names the differing fields, unless the
 variant is named with ``--rerun``. The one difference that needs no retraining is how the model file is written
 (its bit depths): those sizes are re-encoded from the run's checkpoints (:mod:`.remeasure`).
+
+Order
+-----
+Variants train one after the other, or with ``turns`` in turns of that many training seconds each, one thread per
+variant and one of them training at a time (:mod:`.turns`): the machine's drift then meets them alike. A variant
+waiting for its turn waits between two steps, off its training clock, and the wait is neither its overhead nor
+its wall time.
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ import os
 import platform
 import re
 import shutil
+import signal
 import sys
 import time
 from pathlib import Path
@@ -64,6 +72,7 @@ from darenerf_plugin.report import evaluation as ev
 from darenerf_plugin.report.edits import apply_all
 from darenerf_plugin.report.modes import Variant
 from darenerf_plugin.report.remeasure import differs_in_file_only, remeasure_model_files
+from darenerf_plugin.report.turns import Aborted, Turns
 from darenerf_plugin.utils.io import atomic_write_text
 
 ENTRY_FILE = "report_entry.json"
@@ -106,6 +115,9 @@ class ReportSettings:
     checkpoint_at_evals: bool = False
     """Checkpoint at every evaluation (finer resume; a DaReNeRF-S checkpoint at 160^3 is ~0.6 GB). Default: at the
     first and the final evaluation, plus the trainer's checkpoint_every."""
+    turns: float = 0.0
+    """Train the variants in turns of this many training seconds each (0: one after the other), so that the
+    machine's drift over the report meets every variant alike (:mod:`.turns`); every variant is held in memory."""
 
     def __post_init__(self) -> None:
         if any(b <= 0 or not math.isfinite(b) for b in self.budgets):
@@ -118,6 +130,8 @@ class ReportSettings:
             raise ConfigError(f"--final-images must be >= 1, got {self.final_images}")
         if self.max_overhead <= 0:
             raise ConfigError(f"--max-overhead must be > 0, got {self.max_overhead}")
+        if self.turns < 0 or not math.isfinite(self.turns):
+            raise ConfigError(f"--turns must be >= 0 seconds, got {self.turns}")
         if self.compressed not in ("masked", "all", "none"):
             raise ConfigError(f"--compressed must be masked, all or none, got {self.compressed!r}")
         object.__setattr__(self, "budgets", tuple(sorted(set(float(b) for b in self.budgets))))
@@ -267,8 +281,7 @@ class Progress:
         self.quiet = quiet
         self.stream = stream or sys.stderr
         self._rich = None
-        self._task = None
-        self._last = 0.0
+        self._tasks: dict[Any, tuple[float, float]] = {}  # rich task id -> (total, last update)
         if not quiet and self.stream.isatty():
             from rich.console import Console
             from rich.progress import BarColumn, Progress as RichProgress, TextColumn, TimeElapsedColumn
@@ -294,18 +307,24 @@ class Progress:
         else:
             print(text, file=self.stream, flush=True)
 
-    def start(self, label: str, total: float, unit: str) -> None:
-        self._unit, self._total = unit, total
+    def start(self, label: str, total: float, unit: str) -> Any:
+        """A bar for one variant; returns its handle for :meth:`update` (variants in turns have one each)."""
+        task = None
         if self._rich is not None:
-            self._task = self._rich.add_task(label, total=total, clock="", info="")
+            task = self._rich.add_task(label, total=total, clock="", info="")
+            self._tasks[task] = (total, 0.0)
         self.line(f"[report] {label}: training to {total:g} {unit}")
+        return task
 
-    def update(self, done: float, clock: str, info: str, force: bool = False) -> None:
+    def update(self, task: Any, done: float, clock: str, info: str, force: bool = False) -> None:
         now = time.perf_counter()
-        if self._rich is None or self._task is None or (not force and now - self._last < 0.25):
+        if self._rich is None or task not in self._tasks:
             return
-        self._last = now
-        self._rich.update(self._task, completed=min(done, self._total), clock=clock, info=info)
+        total, last = self._tasks[task]
+        if not force and now - last < 0.25:
+            return
+        self._tasks[task] = (total, now)
+        self._rich.update(task, completed=min(done, total), clock=clock, info=info)
 
 
 # ------------------------------------------------------------------------------------------------------ one variant
@@ -314,7 +333,7 @@ class VariantRunner:
 
     def __init__(self, variant: Variant, cfg: TrainConfig, settings: ReportSettings, run_dir: Path,
                  entry: dict[str, Any], nets: tuple[str, ...], progress: Progress, label: str,
-                 save_entry: Callable[[dict[str, Any]], None]):
+                 save_entry: Callable[[dict[str, Any]], None], turns: Turns | None = None):
         self.variant, self.cfg, self.settings = variant, cfg, settings
         self.run_dir, self.entry, self.nets = run_dir, entry, nets
         self.progress, self.label, self.save_entry = progress, label, save_entry
@@ -324,11 +343,15 @@ class VariantRunner:
         self.save_rate: float | None = None
         self.wants_compressed = False
         self.total_images = 0
+        self.turns = turns
+        self.waited = 0.0  # seconds of this session spent waiting for the other variants' turns
+        self.trainer: Any = None
+        self.task: Any = None  # its progress bar
 
     # --------------------------------------------------------------------------------------------- clock
     def overhead(self) -> float:
-        """Non-training seconds of this session so far."""
-        return (time.perf_counter() - self.t_start) - (self.trainer.train_seconds - self.train_at_start)
+        """Non-training seconds of this session so far (waiting for other variants' turns not counted)."""
+        return (time.perf_counter() - self.t_start - self.waited) - (self.trainer.train_seconds - self.train_at_start)
 
     def _pending(self) -> None:
         done_b = {t["value"] for e in self.entry["evaluations"] for t in e["triggers"] if t["kind"] == "budget"}
@@ -387,7 +410,7 @@ class VariantRunner:
         do_save = final or self.settings.checkpoint_at_evals or self.save_rate is None
         ids, shrunk = self._image_ids(final, dense, self._fixed_cost(do_export, do_save, dense))
         what = ", ".join(f"{t['kind']} {t['value']:g}" for t in triggers) or "end"
-        self.progress.update(tr.train_seconds, f"{tr.train_seconds:.0f} s",
+        self.progress.update(self.task, tr.train_seconds, f"{tr.train_seconds:.0f} s",
                              f"evaluating at {what} ({len(ids)} images)", force=True)
         res = ev.evaluate_report_images(tr.model, tr.datamanager, ids, self.nets, chunk=self.settings.eval_chunk)
         size = ev.sizes(tr.model)
@@ -434,7 +457,7 @@ class VariantRunner:
     def _flush_timing(self) -> None:
         t = self.entry["timing"]
         now = time.perf_counter()
-        t["wall_seconds"] = self.wall_before + (now - self.t_start)
+        t["wall_seconds"] = self.wall_before + (now - self.t_start - self.waited)
         t["train_seconds"] = self.trainer.train_seconds
         t["overhead_seconds"] = self.overhead_before + self.overhead()
         t["steps"] = self.trainer.step
@@ -457,20 +480,33 @@ class VariantRunner:
         self._progress(trainer)
         if reason is not None:
             raise _Stop(reason)
+        if self.turns is not None:
+            if trainer.train_seconds >= self.turn_end:
+                self.turns.pass_on(self.variant.name)
+                self.waited += self.turns.wait(self.variant.name)
+                self.turn_end = trainer.train_seconds + self.turns.seconds
+            if self.turns.stopping and not trainer.stop_requested:
+                # interrupted: the trainer checkpoints before its next step and stops (Ctrl-C reaches the main
+                # thread only)
+                trainer.stop_requested.append(signal.SIGINT)
 
     def _progress(self, trainer: Any) -> None:
         if self.settings.budgets:
             nxt = f"next budget {self.budgets[0]:g} s" if self.budgets else "done"
-            self.progress.update(trainer.train_seconds, f"{trainer.train_seconds:.0f}/{self.settings.budgets[-1]:g} s",
+            self.progress.update(self.task, trainer.train_seconds, f"{trainer.train_seconds:.0f}/{self.settings.budgets[-1]:g} s",
                                  f"step {trainer.step}  {nxt}  last PSNR {self.last_psnr}")
         else:
-            self.progress.update(trainer.step, f"{trainer.step}/{self.cfg.max_steps} steps",
+            self.progress.update(self.task, trainer.step, f"{trainer.step}/{self.cfg.max_steps} steps",
                                  f"{trainer.train_seconds:.0f} s  last PSNR {self.last_psnr}")
 
     # --------------------------------------------------------------------------------------------- run
     def run(self) -> dict[str, Any]:
         from darenerf_plugin.engine.trainer import Trainer
 
+        if self.turns is not None:  # nothing of this variant is built before its first turn
+            self.turns.wait(self.variant.name)
+            if self.turns.stopping:
+                raise Aborted("the report was interrupted before this variant's first turn")
         self.t_start = time.perf_counter()
         t = self.entry["timing"]
         self.wall_before = t["wall_seconds"]
@@ -479,6 +515,7 @@ class VariantRunner:
         self.cfg.resume = (self.run_dir / "config.json").is_file()
         self.trainer = Trainer(self.cfg, quiet=True, on_step=self.on_step)
         tr = self.trainer
+        self.turn_end = tr.train_seconds + (self.turns.seconds if self.turns is not None else 0.0)
         self.train_at_start = tr.train_seconds
         t["init_seconds"] += time.perf_counter() - self.t_start
         self.entry["sessions"] += 1
@@ -493,9 +530,9 @@ class VariantRunner:
         self.wants_compressed = (self.settings.compressed == "all"
                                  or (self.settings.compressed == "masked" and is_masked(tr.model)))
         if self.settings.budgets:
-            self.progress.start(self.label, self.settings.budgets[-1], "s of training")
+            self.task = self.progress.start(self.label, self.settings.budgets[-1], "s of training")
         else:
-            self.progress.start(self.label, float(self.cfg.max_steps), "steps")
+            self.task = self.progress.start(self.label, float(self.cfg.max_steps), "steps")
         reason = None
         last = self.entry["evaluations"][-1] if self.entry["evaluations"] else None
         try:
@@ -539,6 +576,50 @@ def _remeasure(entry: dict[str, Any], fp: dict[str, Any], run_dir: Path, setting
         entry["fingerprint"]["model_file"] = fp["model_file"]
     write_json(run_dir / ENTRY_FILE, entry)
     say(f"{done} size(s) re-measured" + (f", {dropped} dropped (checkpoint no longer kept)" if dropped else ""))
+
+
+def run_in_turns(runners: list[VariantRunner], turns: Turns) -> list[dict[str, Any]]:
+    """Run every runner in its own thread, one training at a time (:class:`.turns.Turns`); returns their entries
+    in order. The first failure stops the others and is raised; Ctrl-C makes each checkpoint and stop."""
+    import threading
+
+    done: dict[int, dict[str, Any]] = {}
+    errors: list[BaseException] = []
+
+    def work(i: int, runner: VariantRunner) -> None:
+        try:
+            done[i] = runner.run()
+        except Aborted:
+            pass
+        except BaseException as exc:  # noqa: BLE001 -- handed to the main thread, which raises it
+            errors.append(exc)
+            turns.abort()
+        finally:
+            turns.finish(runner.variant.name)
+
+    threads = [threading.Thread(target=work, args=(i, r), name=f"report-{r.variant.name}", daemon=True)
+               for i, r in enumerate(runners)]
+    for t in threads:
+        t.start()
+    try:
+        _join(threads)
+    except KeyboardInterrupt:
+        turns.stop()
+        for t in threads:
+            t.join()
+        if errors:
+            raise errors[0] from None
+        raise
+    if errors:
+        raise errors[0]
+    return [done[i] for i in sorted(done)]
+
+
+def _join(threads: list[Any]) -> None:
+    """Wait for every thread, in short joins: a bare join would hold off Ctrl-C until the report ends."""
+    while any(t.is_alive() for t in threads):
+        for t in threads:
+            t.join(0.2)
 
 
 def new_entry(variant: Variant, fp: dict[str, Any], run_rel: str, cfg: TrainConfig) -> dict[str, Any]:
@@ -616,6 +697,8 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
         return report
 
     with Progress(quiet=quiet) as progress:
+        runners: list[VariantRunner] = []
+        turns = Turns([v.name for v, *_ in plans], settings.turns) if settings.turns > 0 else None
         for i, (v, cfg, fp, run_dir, run_rel, entry, wanted, file_only) in enumerate(plans):
             label = f"[{i + 1}/{len(plans)}] {v.name}"
             if wanted and run_dir.exists():
@@ -626,6 +709,8 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
             if entry is not None and entry["status"] == "finished":
                 progress.line(f"[report] {label}: finished earlier, reusing {run_rel}/{ENTRY_FILE}")
                 entries.append(entry)
+                if turns is not None:
+                    turns.finish(v.name)
                 continue
             if entry is None:
                 if run_dir.exists() and any(run_dir.iterdir()) and not (run_dir / "config.json").is_file():
@@ -633,8 +718,13 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
                 entry = new_entry(v, fp, run_rel, cfg)
             entry_path = run_dir / ENTRY_FILE
             runner = VariantRunner(v, cfg, settings, run_dir, entry, nets, progress, label,
-                                   lambda e, p=entry_path: write_json(p, e))
+                                   lambda e, p=entry_path: write_json(p, e), turns)
+            if turns is not None:
+                runners.append(runner)
+                continue
             entries.append(runner.run())
             if i + 1 < len(plans):
                 write_report(final=False)
+        if turns is not None:
+            entries += run_in_turns(runners, turns)
     return write_report(final=True)

@@ -312,6 +312,132 @@ def test_sizes_measured_under_other_file_settings_are_re_encoded_not_retrained(t
     assert third == again
 
 
+def _step_results(report):
+    return {v["name"]: [(e["step"], e["psnr"], e["ssim"], e["dense_bytes"]) for e in v["evaluations"]]
+            for v in report["variants"]}
+
+
+def test_variants_trained_in_turns_compute_what_they_compute_alone(tmp_path_factory, monkeypatch):
+    """--turns: the variants take turns of a few training seconds (here: every step), and each one's evaluations
+    equal those of the same report trained one variant after the other, to the bit; waiting for the others'
+    turns is not counted as a variant's overhead."""
+    from darenerf_plugin.report import runner as runner_mod
+
+    scene = _scene(tmp_path_factory)
+    variants = [Variant("darenerf", "darenerf"), Variant("hexplane", "hexplane")]
+    kw = dict(budgets=(), steps=(2, 4), max_steps=6)
+    alone = run_report("compare", "t", (), scene, tmp_path_factory.mktemp("alone") / "out", variants,
+                       settings(**kw), quiet=True, render=False)
+    handed: list[str] = []
+
+    class Recorded(runner_mod.Turns):
+        def pass_on(self, name):
+            handed.append(name)
+            super().pass_on(name)
+
+    monkeypatch.setattr(runner_mod, "Turns", Recorded)
+    out = tmp_path_factory.mktemp("turns") / "out"
+    turned = run_report("compare", "t", (), scene, out, variants, settings(**kw, turns=1e-9), quiet=True)
+    assert _step_results(turned) == _step_results(alone)
+    assert [e["step"] for e in turned["variants"][0]["evaluations"]] == [2, 4, 6]
+    # one turn per step, alternating, until darenerf stops at max_steps and hexplane trains on alone
+    assert handed[:4] == ["darenerf", "hexplane", "darenerf", "hexplane"] and len(handed) >= 10
+    # a variant's wall time is its own turns: the variants' times add up to no more than the whole command's
+    # (counting the waits, each would be about the whole)
+    assert sum(v["timing"]["wall_seconds"] for v in turned["variants"]) <= turned["wall_seconds"]
+    assert "- variants trained in turns of 1e-09 s of training each" in (out / render.MD_FILE).read_text()
+
+
+def test_a_variant_failing_in_turns_stops_the_report(tmp_path_factory, monkeypatch):
+    """One variant raising stops the others at their next turn (none trains on unattended) and the error comes
+    out of run_report; the variants' results so far stay on disk for a resume."""
+    scene = _scene(tmp_path_factory)
+    out = tmp_path_factory.mktemp("turnfail") / "out"
+    variants = [Variant("darenerf", "darenerf"), Variant("hexplane", "hexplane")]
+    real = VariantRunner.evaluate
+
+    def fail_for_hexplane(self, triggers, final, stop_reason=None):
+        if self.variant.name == "hexplane":
+            raise RuntimeError("simulated failure")
+        real(self, triggers, final, stop_reason)
+
+    monkeypatch.setattr(VariantRunner, "evaluate", fail_for_hexplane)
+    with pytest.raises(RuntimeError, match="simulated failure"):
+        run_report("compare", "t", (), scene, out, variants, settings(budgets=(), steps=(2, 4), max_steps=40,
+                                                                       turns=1e-9), quiet=True, render=False)
+    entry = json.loads((out / "runs/darenerf/report_entry.json").read_text())
+    assert entry["status"] == "running" and [e["step"] for e in entry["evaluations"]] == [2]
+    assert (out / "runs/darenerf/checkpoints").is_dir()
+
+
+def test_ctrl_c_during_turns_checkpoints_every_variant_and_resumes(tmp_path_factory, monkeypatch):
+    """Ctrl-C reaches the main thread only (here: its wait for the variants' threads raises KeyboardInterrupt
+    while HexPlane holds its turn at step 4): every variant then checkpoints at its next step and stops, the
+    report raises the trainer's Interrupted (the CLI's exit 130 with the checkpoint named), and the same
+    command resumes and finishes both."""
+    import threading
+    import time
+
+    from darenerf_plugin.engine.checkpoint import checkpoint_step, latest_checkpoint
+    from darenerf_plugin.engine.trainer import Interrupted
+    from darenerf_plugin.report import runner as runner_mod
+
+    scene = _scene(tmp_path_factory)
+    out = tmp_path_factory.mktemp("turnint") / "out"
+    variants = [Variant("darenerf", "darenerf"), Variant("hexplane", "hexplane")]
+    kw = dict(budgets=(), steps=(2, 4), max_steps=6, turns=1e-9)
+    real = VariantRunner.evaluate
+    hit = threading.Event()
+
+    def hold_hexplane_at_step_4(self, triggers, final, stop_reason=None):
+        real(self, triggers, final, stop_reason)
+        if self.variant.name == "hexplane" and self.trainer.step == 4:
+            hit.set()
+            deadline = time.monotonic() + 60
+            while not self.turns.stopping and time.monotonic() < deadline:
+                time.sleep(0.01)
+
+    def join_then_ctrl_c(threads):
+        assert hit.wait(60)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(VariantRunner, "evaluate", hold_hexplane_at_step_4)
+    monkeypatch.setattr(runner_mod, "_join", join_then_ctrl_c)
+    with pytest.raises(Interrupted):
+        run_report("compare", "t", (), scene, out, variants, settings(**kw), quiet=True, render=False)
+    for name in ("darenerf", "hexplane"):
+        entry = json.loads((out / f"runs/{name}/report_entry.json").read_text())
+        assert entry["status"] == "running"
+        assert checkpoint_step(latest_checkpoint(out / f"runs/{name}")) >= entry["evaluations"][-1]["step"]
+    monkeypatch.setattr(VariantRunner, "evaluate", real)
+    monkeypatch.undo()
+    report = run_report("compare", "t", (), scene, out, variants, settings(**kw), quiet=True, render=False)
+    assert report["complete"]
+    assert all([e["step"] for e in v["evaluations"]] == [2, 4, 6] and v["sessions"] == 2 for v in report["variants"])
+
+
+def test_turns_rotate_over_the_variants_still_training():
+    from darenerf_plugin.report.turns import Aborted, Turns
+
+    t = Turns(["a", "b", "c"], 5.0)
+    assert t.wait("a") >= 0.0
+    t.pass_on("a")
+    t.wait("b")
+    t.finish("b")  # b leaves while holding its turn: c is next
+    t.wait("c")
+    t.pass_on("c")
+    t.wait("a")
+    t.pass_on("b")  # not b's turn: nothing changes
+    t.wait("a")
+    t.abort()
+    with pytest.raises(Aborted):
+        t.wait("c")
+    t.stop()  # once stopping, everyone runs on to checkpoint, even after a failure
+    assert t.wait("c") >= 0.0
+    with pytest.raises(ValueError):
+        Turns(["a"], 0.0)
+
+
 # ------------------------------------------------------------------------------------------------- ablation configs
 @pytest.fixture(scope="module")
 def dyn_scene(tmp_path_factory):
