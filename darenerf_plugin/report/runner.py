@@ -65,7 +65,7 @@ import torch
 from darenerf_plugin.configs import serialize
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.engine.evaluate import evenly_spaced
-from darenerf_plugin.errors import ConfigError, UserError
+from darenerf_plugin.errors import ConfigError, Terminated, UserError
 from darenerf_plugin.export.evaluation import file_settings, is_masked
 from darenerf_plugin.launch import build_config
 from darenerf_plugin.report import evaluation as ev
@@ -486,14 +486,15 @@ class VariantRunner:
                 self.waited += self.turns.wait(self.variant.name)
                 self.turn_end = trainer.train_seconds + self.turns.seconds
             if self.turns.stopping and not trainer.stop_requested:
-                # interrupted: the trainer checkpoints before its next step and stops (Ctrl-C reaches the main
+                # interrupted: the trainer checkpoints before its next step and stops (signals reach the main
                 # thread only)
-                trainer.stop_requested.append(signal.SIGINT)
+                trainer.stop_requested.append(self.turns.stop_signal)
 
     def _progress(self, trainer: Any) -> None:
         if self.settings.budgets:
             nxt = f"next budget {self.budgets[0]:g} s" if self.budgets else "done"
-            self.progress.update(self.task, trainer.train_seconds, f"{trainer.train_seconds:.0f}/{self.settings.budgets[-1]:g} s",
+            self.progress.update(self.task, trainer.train_seconds,
+                                 f"{trainer.train_seconds:.0f}/{self.settings.budgets[-1]:g} s",
                                  f"step {trainer.step}  {nxt}  last PSNR {self.last_psnr}")
         else:
             self.progress.update(self.task, trainer.step, f"{trainer.step}/{self.cfg.max_steps} steps",
@@ -596,17 +597,23 @@ def run_in_turns(runners: list[VariantRunner], turns: Turns) -> list[dict[str, A
             turns.abort()
         finally:
             turns.finish(runner.variant.name)
+            ended[i].set()
 
+    ended = [threading.Event() for _ in runners]
     threads = [threading.Thread(target=work, args=(i, r), name=f"report-{r.variant.name}", daemon=True)
                for i, r in enumerate(runners)]
     for t in threads:
         t.start()
     try:
-        _join(threads)
-    except KeyboardInterrupt:
-        turns.stop()
-        for t in threads:
-            t.join()
+        _join(ended)
+    except (KeyboardInterrupt, Terminated) as exc:  # Ctrl-C, or the console scripts' SIGTERM handler
+        turns.stop(signal.SIGINT if isinstance(exc, KeyboardInterrupt) else signal.SIGTERM)
+        while True:  # each variant is writing its checkpoint: a repeated Ctrl-C must not cut that short
+            try:
+                _join(ended)
+                break
+            except (KeyboardInterrupt, Terminated):
+                continue
         if errors:
             raise errors[0] from None
         raise
@@ -615,11 +622,13 @@ def run_in_turns(runners: list[VariantRunner], turns: Turns) -> list[dict[str, A
     return [done[i] for i in sorted(done)]
 
 
-def _join(threads: list[Any]) -> None:
-    """Wait for every thread, in short joins: a bare join would hold off Ctrl-C until the report ends."""
-    while any(t.is_alive() for t in threads):
-        for t in threads:
-            t.join(0.2)
+def _join(ended: list[Any]) -> None:
+    """Wait until every variant's thread has ended (its event set), in short waits so that Ctrl-C gets through.
+    Events, not Thread.join: a join cut short by KeyboardInterrupt can leave the thread reported as ended while it
+    still runs (CPython before 3.13), and the report would then exit under a thread still writing its checkpoint."""
+    for e in ended:
+        while not e.wait(0.2):
+            pass
 
 
 def new_entry(variant: Variant, fp: dict[str, Any], run_rel: str, cfg: TrainConfig) -> dict[str, Any]:

@@ -11,6 +11,7 @@ computes what it computes alone, step for step (tested), and only the clock read
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 
@@ -32,6 +33,7 @@ class Turns:
         self._cond = threading.Condition()
         self._aborted = False
         self._stopping = False
+        self.stop_signal = signal.SIGINT  # what the trainers are told they were stopped by
 
     def wait(self, name: str) -> float:
         """Block until it is ``name``'s turn (at once when the report is stopping); returns the seconds waited."""
@@ -71,9 +73,10 @@ class Turns:
             self._aborted = True
             self._cond.notify_all()
 
-    def stop(self) -> None:
-        """The report is interrupted: every variant runs on at once to its next step, where it checkpoints and
-        stops (its trainer was asked to)."""
+    def stop(self, signum: int = signal.SIGINT) -> None:
+        """The report is interrupted (by ``signum``): every variant runs on at once to its next step, where it
+        checkpoints and stops (its trainer is asked to)."""
         with self._cond:
+            self.stop_signal = signum
             self._stopping = True
             self._cond.notify_all()

@@ -370,16 +370,20 @@ def test_a_variant_failing_in_turns_stops_the_report(tmp_path_factory, monkeypat
     assert (out / "runs/darenerf/checkpoints").is_dir()
 
 
-def test_ctrl_c_during_turns_checkpoints_every_variant_and_resumes(tmp_path_factory, monkeypatch):
-    """Ctrl-C reaches the main thread only (here: its wait for the variants' threads raises KeyboardInterrupt
-    while HexPlane holds its turn at step 4): every variant then checkpoints at its next step and stops, the
-    report raises the trainer's Interrupted (the CLI's exit 130 with the checkpoint named), and the same
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_during_turns_checkpoints_every_variant_and_resumes(tmp_path_factory, monkeypatch, signal_name):
+    """Ctrl-C and SIGTERM reach the main thread only (here: its wait for the variants' threads raises
+    KeyboardInterrupt, or the console scripts' Terminated, while HexPlane holds its turn at step 4, and once
+    more while the variants stop): every variant checkpoints at its next step and stops, the report raises the
+    trainer's Interrupted naming the signal (the CLI's exit 130 / 143 with the checkpoint named), and the same
     command resumes and finishes both."""
+    import signal
     import threading
     import time
 
     from darenerf_plugin.engine.checkpoint import checkpoint_step, latest_checkpoint
     from darenerf_plugin.engine.trainer import Interrupted
+    from darenerf_plugin.errors import Terminated
     from darenerf_plugin.report import runner as runner_mod
 
     scene = _scene(tmp_path_factory)
@@ -397,14 +401,21 @@ def test_ctrl_c_during_turns_checkpoints_every_variant_and_resumes(tmp_path_fact
             while not self.turns.stopping and time.monotonic() < deadline:
                 time.sleep(0.01)
 
-    def join_then_ctrl_c(threads):
+    real_join = runner_mod._join
+    raised = []
+
+    def join_then_ctrl_c(ended):  # the signal comes twice (a repeated Ctrl-C cuts the stop's first wait too)
+        if len(raised) == 2:
+            return real_join(ended)
         assert hit.wait(60)
-        raise KeyboardInterrupt
+        raised.append(True)
+        raise KeyboardInterrupt if signal_name == "SIGINT" else Terminated()
 
     monkeypatch.setattr(VariantRunner, "evaluate", hold_hexplane_at_step_4)
     monkeypatch.setattr(runner_mod, "_join", join_then_ctrl_c)
-    with pytest.raises(Interrupted):
+    with pytest.raises(Interrupted) as stopped:
         run_report("compare", "t", (), scene, out, variants, settings(**kw), quiet=True, render=False)
+    assert stopped.value.exit_code == 128 + getattr(signal, signal_name)
     for name in ("darenerf", "hexplane"):
         entry = json.loads((out / f"runs/{name}/report_entry.json").read_text())
         assert entry["status"] == "running"
