@@ -581,7 +581,7 @@ def _remeasure(entry: dict[str, Any], fp: dict[str, Any], run_dir: Path, setting
 
 def run_in_turns(runners: list[VariantRunner], turns: Turns) -> list[dict[str, Any]]:
     """Run every runner in its own thread, one training at a time (:class:`.turns.Turns`); returns their entries
-    in order. The first failure stops the others and is raised; Ctrl-C makes each checkpoint and stop."""
+    in order. The first failure stops the others and is raised; Ctrl-C or SIGTERM makes each checkpoint and stop."""
     import threading
 
     done: dict[int, dict[str, Any]] = {}
