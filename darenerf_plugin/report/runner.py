@@ -55,6 +55,7 @@ import re
 import shutil
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from collections.abc import Callable
@@ -572,7 +573,7 @@ def _remeasure(entry: dict[str, Any], fp: dict[str, Any], run_dir: Path, setting
     checkpoints (nothing is retrained) and the entry then carries today's settings."""
     say("the model file is written differently since its sizes were measured; re-encoding them from checkpoints")
     done, dropped = remeasure_model_files(entry, run_dir, settings.device, say)
-    entry["fingerprint"] = {k: v for k, v in entry["fingerprint"].items() if k != "model_file"}
+    entry["fingerprint"].pop("model_file", None)
     if "model_file" in fp:
         entry["fingerprint"]["model_file"] = fp["model_file"]
     write_json(run_dir / ENTRY_FILE, entry)
@@ -582,8 +583,6 @@ def _remeasure(entry: dict[str, Any], fp: dict[str, Any], run_dir: Path, setting
 def run_in_turns(runners: list[VariantRunner], turns: Turns) -> list[dict[str, Any]]:
     """Run every runner in its own thread, one training at a time (:class:`.turns.Turns`); returns their entries
     in order. The first failure stops the others and is raised; Ctrl-C or SIGTERM makes each checkpoint and stop."""
-    import threading
-
     done: dict[int, dict[str, Any]] = {}
     errors: list[BaseException] = []
 

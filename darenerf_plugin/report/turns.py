@@ -27,7 +27,6 @@ class Turns:
         if seconds <= 0:
             raise ValueError(f"a turn must last > 0 s, got {seconds}")
         self.seconds = seconds
-        self._order = list(names)
         self._active = list(names)
         self._current = self._active[0] if self._active else None
         self._cond = threading.Condition()
@@ -47,6 +46,11 @@ class Turns:
     @property
     def stopping(self) -> bool:
         return self._stopping
+
+    @property
+    def current(self) -> str | None:
+        """The variant whose turn it is (None when all are done)."""
+        return self._current
 
     def pass_on(self, name: str) -> None:
         """``name``'s turn is over: the next variant still training takes the machine."""

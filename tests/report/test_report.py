@@ -431,15 +431,20 @@ def test_turns_rotate_over_the_variants_still_training():
     from darenerf_plugin.report.turns import Aborted, Turns
 
     t = Turns(["a", "b", "c"], 5.0)
-    assert t.wait("a") >= 0.0
+    assert t.current == "a" and t.wait("a") >= 0.0  # its own turn: no wait
     t.pass_on("a")
-    t.wait("b")
+    assert t.current == "b"
     t.finish("b")  # b leaves while holding its turn: c is next
-    t.wait("c")
-    t.pass_on("c")
-    t.wait("a")
+    assert t.current == "c"
+    t.pass_on("c")  # past the end of the rotation: back to a
+    assert t.current == "a"
     t.pass_on("b")  # not b's turn: nothing changes
-    t.wait("a")
+    assert t.current == "a"
+    t.finish("c")  # c leaves while it is not its turn
+    t.pass_on("a")  # the only one left keeps the machine
+    assert t.current == "a"
+    t.finish("a")
+    assert t.current is None
     t.abort()
     with pytest.raises(Aborted):
         t.wait("c")
