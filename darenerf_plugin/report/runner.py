@@ -580,15 +580,22 @@ def _remeasure(entry: dict[str, Any], fp: dict[str, Any], run_dir: Path, setting
     say(f"{done} size(s) re-measured" + (f", {dropped} dropped (checkpoint no longer kept)" if dropped else ""))
 
 
-def run_in_turns(runners: list[VariantRunner], turns: Turns) -> list[dict[str, Any]]:
+def run_in_turns(runners: list[VariantRunner], turns: Turns,
+                 on_done: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
     """Run every runner in its own thread, one training at a time (:class:`.turns.Turns`); returns their entries
-    in order. The first failure stops the others and is raised; Ctrl-C or SIGTERM makes each checkpoint and stop."""
+    in order. ``on_done`` gets each entry as its variant finishes, one call at a time, from that variant's thread
+    while it still holds its turn (the report writes report.json there, as the sequential path does after each
+    variant). The first failure stops the others and is raised; Ctrl-C or SIGTERM makes each checkpoint and stop."""
     done: dict[int, dict[str, Any]] = {}
     errors: list[BaseException] = []
+    lock = threading.Lock()
 
     def work(i: int, runner: VariantRunner) -> None:
         try:
             done[i] = runner.run()
+            if on_done is not None:
+                with lock:
+                    on_done(done[i])
         except Aborted:
             pass
         except BaseException as exc:  # noqa: BLE001 -- handed to the main thread, which raises it
@@ -734,5 +741,9 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
             if i + 1 < len(plans):
                 write_report(final=False)
         if turns is not None:
-            entries += run_in_turns(runners, turns)
+            def finished(entry: dict[str, Any]) -> None:
+                entries.append(entry)
+                write_report(final=False)
+
+            run_in_turns(runners, turns, finished)
     return write_report(final=True)

@@ -335,9 +335,21 @@ def test_variants_trained_in_turns_compute_what_they_compute_alone(tmp_path_fact
             handed.append(name)
             super().pass_on(name)
 
+    written: list[tuple[list[str], bool]] = []
+    real_write = runner_mod.write_json
+
+    def recorded_write(path, obj):
+        if path.name == "report.json":
+            written.append(([v["name"] for v in obj["variants"]], obj["complete"]))
+        real_write(path, obj)
+
     monkeypatch.setattr(runner_mod, "Turns", Recorded)
+    monkeypatch.setattr(runner_mod, "write_json", recorded_write)
     out = tmp_path_factory.mktemp("turns") / "out"
     turned = run_report("compare", "t", (), scene, out, variants, settings(**kw, turns=1e-9), quiet=True)
+    # report.json is written as each variant finishes, as one after the other, not only at the end
+    assert len(written[0][0]) == 1 and not written[0][1] and len(written) == 3
+    assert written[-1] == (["darenerf", "hexplane"], True)
     assert _step_results(turned) == _step_results(alone)
     assert [e["step"] for e in turned["variants"][0]["evaluations"]] == [2, 4, 6]
     # one turn per step, alternating, until darenerf stops at max_steps and hexplane trains on alone
