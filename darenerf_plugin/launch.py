@@ -136,7 +136,11 @@ def build_config(method: str, argv: list[str]) -> TrainConfig:
         cfg.dataparser = parser_cfg
     # CascadeSubcommandArgs: a subcommand (model.field.planes:dare) may come anywhere among the other flags, and
     # the flags of the method's own plane type select it without naming it
-    cfg = tyro.cli(type(cfg), default=cfg, args=argv, prog=f"{TRAIN_PROG} {method}", description=spec.description,
+    description = spec.description
+    if parser_cfg is None:  # --help without --data: the dataparser (and its flags) follow from the scene
+        description += (f"\n\nThe --dataparser.* flags depend on the dataset's format: `{TRAIN_PROG} {method} --data "
+                        f"DIR --help` lists those of DIR's (and the preset made for that scene).")
+    cfg = tyro.cli(type(cfg), default=cfg, args=argv, prog=f"{TRAIN_PROG} {method}", description=description,
                    config=(tyro.conf.CascadeSubcommandArgs,))
     cfg.data = data  # the resolved folder the dataparser was detected on (tyro re-parsed the raw string)
     cfg.dataparser.data = data

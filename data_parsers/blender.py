@@ -88,6 +88,9 @@ class BlenderDataParser(DataParser):
                 why = "is a directory, not an image file" if file.is_dir() else "image file is missing"
                 raise DataError(file, f"{path.name} {where}.file_path", why)
             mat = frame.get("transform_matrix")
+            if mat is None:
+                raise DataError(path, f"{where}.transform_matrix",
+                                "missing (every frame needs its 4x4 camera-to-world)")
             try:
                 m = np.asarray(mat, dtype=np.float64)
             except (TypeError, ValueError):

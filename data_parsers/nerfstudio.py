@@ -446,6 +446,8 @@ def _warn_shadowed_frame_values(meta: dict, entries: list[tuple[Path, int, dict]
 
 
 def _matrix(value: object, path: Path, field: str) -> np.ndarray:
+    if value is None:
+        raise DataError(path, field, "missing")
     try:
         m = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):

@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +45,7 @@ from darenerf_plugin.data import poses as P
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
 from darenerf_plugin.data.video_cache import CameraFrames, VideoFrameSource, VideoInfo, default_cache_root, probe_video
-from darenerf_plugin.errors import DataError
+from darenerf_plugin.errors import DataError, RunWarning
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.utils.io import confined_path, list_confined
 
@@ -146,7 +147,7 @@ class PlenopticDataParser(DataParser):
         names = [p.stem for p in files]
         # rows belong to the videos present (before dropping any): Neural 3D Video ships them that way
         pb_path = confined_path(root, c.poses_bounds_file, root, "poses_bounds_file")
-        c2w, hwf, bounds = P.load_poses_bounds(pb_path, len(files))
+        c2w, hwf, bounds = P.load_poses_bounds(pb_path, len(files), "camera video")
         drop = {_camera_name(n) for n in c.drop_cameras}
         test = [_camera_name(n) for n in c.test_cameras]
         for field, wanted in (("drop_cameras", drop), ("test_cameras", test)):
@@ -166,6 +167,15 @@ class PlenopticDataParser(DataParser):
             if (v.width, v.height) != (first.width, first.height):
                 raise DataError(v.path, "video", f"frames are {v.width}x{v.height} but {first.path.name} has "
                                                  f"{first.width}x{first.height}")
+        rates = [v for v in videos if v.fps is not None]
+        for v in rates[1:]:
+            if abs(v.fps / rates[0].fps - 1) > 0.01:
+                # frames are matched by index (frame i of every camera is time i / (count - 1)), so a camera at
+                # another rate would pair other moments with the same time; a warning, not a refusal: the header's
+                # rate can be wrong where the frames are not
+                warnings.warn(f"{v.path}: {v.fps:g} fps but {rates[0].path.name} has {rates[0].fps:g}; frames are "
+                              f"matched by index, so this camera's times are off unless its frames are the same "
+                              f"moments", RunWarning, stacklevel=2)
         longest = max(videos, key=lambda v: v.frames)
         available = longest.frames - c.frame_start
         if available < 1:

@@ -8,7 +8,7 @@ from typing import Literal
 
 import tyro
 
-from darenerf_plugin.configs.checks import flag, ray_chunk
+from darenerf_plugin.configs.checks import check_config, flag, ray_chunk
 from darenerf_plugin.cli.common import cli_errors, run_dir_arg
 from darenerf_plugin.errors import ConfigError
 
@@ -22,6 +22,9 @@ class EvalArgs:
 
     run: Path
     """The run folder (holds config.json and checkpoints/)."""
+    data: Path | None = None
+    """The dataset folder, when it has moved since training (default: the folder recorded in the run's
+    config.json; the checkpoint is still checked against that config)."""
     output: Path | None = None
     """Where to write the JSON (default: <run>/eval.json)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -50,10 +53,11 @@ def main(args: EvalArgs) -> Path:
     from darenerf_plugin.export.evaluation import compressed_results, compressed_summary, file_settings, is_masked
     from darenerf_plugin.export.model_file import SUFFIX
 
+    check_config(args)
     for name, problem in ray_chunk("chunk", args.chunk):
         raise ConfigError(f"{flag([name])} {problem}")
     run = run_dir_arg(args.run)
-    loaded = load_run(run, device=args.device)
+    loaded = load_run(run, device=args.device, data=args.data)
     dm = loaded.pipeline.datamanager
     if dm.num_eval_images() == 0:
         raise ConfigError(f"{loaded.config.data}: the dataset has no test images")

@@ -9,6 +9,7 @@ from typing import Literal
 import tyro
 
 from darenerf_plugin.cli.common import cli_errors, run_dir_arg
+from darenerf_plugin.configs.checks import check_config
 
 PROG = "darenerf-export"
 
@@ -22,6 +23,9 @@ class ExportArgs:
 
     run: Path
     """The run folder (holds config.json and checkpoints/)."""
+    data: Path | None = None
+    """The dataset folder, when it has moved since training (default: the folder recorded in the run's
+    config.json; the checkpoint is still checked against that config)."""
     output: Path | None = None
     """Where to write the file (default: <run>/model.drnf)."""
     device: Literal["auto", "cpu", "cuda"] = "cpu"
@@ -46,13 +50,14 @@ def main(args: ExportArgs) -> Path:
     from darenerf_plugin.errors import ConfigError
     from darenerf_plugin.export.model_file import SUFFIX, ExportOptions, write_model_file
 
+    check_config(args)
     try:
         options = ExportOptions(bits=args.bits, lowpass_bits=args.lowpass_bits, highpass_bits=args.highpass_bits,
                                 values_codec=args.values_codec, network_bits=args.network_bits)
     except ValueError as exc:  # "bits must be in 1..16, got 17"
         raise ConfigError(str(exc)) from None
     run = run_dir_arg(args.run)
-    loaded = load_run(run, device=args.device)
+    loaded = load_run(run, device=args.device, data=args.data)
     out = args.output or run / f"model{SUFFIX}"
     summary = write_model_file(loaded.pipeline.model, out, method=loaded.config.method_name, step=loaded.step,
                                options=options)

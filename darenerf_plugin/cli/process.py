@@ -7,12 +7,14 @@ import dataclasses
 import json
 import shutil
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Union
 
 import tyro
 
 from darenerf_plugin.cli.common import cli_errors
+from darenerf_plugin.configs.checks import at_least, check_config
 from darenerf_plugin.process.inputs import IMAGE_SUFFIXES, MIN_IMAGES, check_images, image_files
 from darenerf_plugin.process.sfm import CameraModel, Matching
 
@@ -47,6 +49,15 @@ class _Common:
     """Show COLMAP's own log (and its image decoders' messages) in the terminal; otherwise it goes to
     colmap/sfm/colmap.log in the output folder."""
 
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """Values that would fail only after the images were read, or silently write nothing."""
+        if not 0 < self.min_registered <= 1:
+            yield "min_registered", f"must be in (0, 1], got {self.min_registered}"
+        yield from at_least("max_image_size", self.max_image_size, 16)
+        yield from at_least("num_downscales", self.num_downscales, 0)
+        if self.threads == 0 or self.threads < -1:
+            yield "threads", f"must be -1 (all) or a thread count >= 1, got {self.threads}"
+
 
 @dataclasses.dataclass
 class Images(_Common):
@@ -67,6 +78,10 @@ class Video(_Common):
     skip_blurry: bool = True
     """Keep the sharpest frame of each stretch (variance of the Laplacian) instead of its first."""
 
+    def problems(self) -> Iterator[tuple[str, str]]:
+        yield from super().problems()
+        yield from at_least("num_frames", self.num_frames, MIN_IMAGES)
+
 
 Command = Union[Annotated[Images, tyro.conf.subcommand("images")], Annotated[Video, tyro.conf.subcommand("video")]]
 
@@ -75,11 +90,10 @@ def main(args: Images | Video) -> Path:
     """Validate the input, then process it (a failed reconstruction removes the output folder it created)."""
     from darenerf_plugin.process.frames import ProcessError
 
+    check_config(args)
     out = Path(args.output)
     if out.exists() and any(out.iterdir()):
         raise ProcessError(f"{out}: output folder is not empty (choose a new one)")
-    if not 0 < args.min_registered <= 1:
-        raise ProcessError(f"--min-registered must be in (0, 1], got {args.min_registered}")
     if isinstance(args, Video):
         if not args.data.is_file():
             raise ProcessError(f"{args.data}: video file is missing")

@@ -9,7 +9,7 @@ from typing import Literal
 
 import tyro
 
-from darenerf_plugin.configs.checks import flag, ray_chunk
+from darenerf_plugin.configs.checks import check_config, flag, ray_chunk
 from darenerf_plugin.cli.common import cli_errors, run_dir_arg
 
 PROG = "darenerf-render"
@@ -24,6 +24,9 @@ class RenderArgs:
 
     run: Path
     """The run folder."""
+    data: Path | None = None
+    """The dataset folder, when it has moved since training (default: the folder recorded in the run's
+    config.json; the checkpoint is still checked against that config)."""
     output: Path | None = None
     """Output folder (default: <run>/renders)."""
     path: str | None = None
@@ -82,6 +85,7 @@ def check_flags(args: RenderArgs) -> None:
     """Every flag that can be checked without the run (so that none fails after frames are written)."""
     from darenerf_plugin.errors import ConfigError
 
+    check_config(args)  # every float flag finite (a NaN --fps or --depth-png-scale passes the bounds below)
     if not 0 <= args.fixed_time <= 1:
         raise ConfigError(f"--fixed-time must be in [0, 1], got {args.fixed_time}")
     if args.depth_png_scale <= 0:
@@ -187,7 +191,7 @@ def main(args: RenderArgs) -> list[Path]:
     if args.path is not None and not made and not Path(args.path).is_file():
         raise ConfigError(f"--path {args.path}: neither spiral, orbit, interpolate nor a camera-path JSON file")
     read = read_path(args) if args.path is not None and not made else None
-    loaded = load_run(run, device=args.device)
+    loaded = load_run(run, device=args.device, data=args.data)
     out = args.output or run / "renders"
     options = RenderOptions(outputs=outputs, depth_format=args.depth_format, depth_png_scale=args.depth_png_scale,
                             chunk=args.chunk, fps=args.fps or 10.0)
@@ -202,8 +206,9 @@ def main(args: RenderArgs) -> list[Path]:
         if made:
             write_camera_path(path, out / f"{name}.camera_path.json")
             written.append(out / f"{name}.camera_path.json")
+        videos = [str(p) for p in written if p.suffix == ".mp4"]
         print(f"rendered {len(path)} frames ({path.width}x{path.height}, {path.fps:g} fps) to {out / name} "
-              f"and {out / (name + '.mp4')}")
+              f"and {', '.join(videos)}")
         return written
     test = loaded.pipeline.datamanager.test
     if test is None or len(test.images) == 0:

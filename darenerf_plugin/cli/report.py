@@ -16,7 +16,7 @@ from typing import Literal
 
 import tyro
 
-from darenerf_plugin.configs.checks import flag, ray_chunk
+from darenerf_plugin.configs.checks import check_config, flag, ray_chunk
 from darenerf_plugin.cli.common import cli_errors
 from darenerf_plugin.errors import ConfigError
 
@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> dict | None:
     from darenerf_plugin.report.runner import REPORT_FORMAT, run_report
     from darenerf_plugin.report.seeds import with_seeds
 
+    check_config(args)
     if args.output is None:
         raise ConfigError("--output DIR is required (the report folder)")
     for name, problem in ray_chunk("eval_chunk", args.eval_chunk):

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Literal
 
 import tyro
 
 from darenerf_plugin.cli.common import cli_errors, run_dir_arg
+from darenerf_plugin.configs.checks import at_least, check_config, port
 
 PROG = "darenerf-view"
 
@@ -23,6 +25,9 @@ class ViewArgs:
 
     run: Path
     """The run folder."""
+    data: Path | None = None
+    """The dataset folder, when it has moved since training (default: the folder recorded in the run's
+    config.json; the checkpoint is still checked against that config)."""
     port: int = 7007
     """Port of the page and its websocket."""
     host: str = "127.0.0.1"
@@ -34,21 +39,23 @@ class ViewArgs:
     preview_seconds: float = 0.15
     """Render time of the coarse image shown while the camera moves (its size follows the measured speed)."""
 
+    def problems(self) -> Iterator[tuple[str, str]]:
+        yield from port("port", self.port)
+        yield from at_least("max_resolution", self.max_resolution, 16)
+        if self.preview_seconds <= 0:
+            yield "preview_seconds", f"must be > 0, got {self.preview_seconds}"
+
 
 def build_viewer(args: ViewArgs):
     """Load the run and start its viewer (rendering in a thread of its own)."""
     from darenerf_plugin.engine.loading import load_run
-    from darenerf_plugin.errors import ConfigError
     from darenerf_plugin.viewer.scheduler import ProgressiveConfig
     from darenerf_plugin.viewer.server import Viewer, ViewerConfig, import_viser
 
-    if args.max_resolution < 16:
-        raise ConfigError(f"--max-resolution must be >= 16, got {args.max_resolution}")
-    if args.preview_seconds <= 0:
-        raise ConfigError(f"--preview-seconds must be > 0, got {args.preview_seconds}")
+    check_config(args)  # before the server's thread starts: a port it cannot bind would fail there, unseen
     import_viser()  # a missing extra fails before the run is loaded
     run = run_dir_arg(args.run)
-    loaded = load_run(run, device=args.device)
+    loaded = load_run(run, device=args.device, data=args.data)
     cfg = ViewerConfig(host=args.host, port=args.port,
                        progressive=ProgressiveConfig(max_resolution=args.max_resolution,
                                                      preview_seconds=args.preview_seconds))

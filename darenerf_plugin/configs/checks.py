@@ -68,3 +68,9 @@ def ray_chunk(name: str, value: int) -> Iterator[tuple[str, str]]:
     """A rendering chunk must be -1 (automatic: ``Model.render_chunk``) or a ray count (helper for ``problems``)."""
     if value != -1 and value < 1:
         yield name, f"must be -1 (automatic) or a ray count >= 1, got {value}"
+
+
+def port(name: str, value: int) -> Iterator[tuple[str, str]]:
+    """A TCP port: 1..65535 (helper for ``problems``; a bad one would fail in the server's thread, after start)."""
+    if not 1 <= value <= 65535:
+        yield name, f"must be a TCP port in 1..65535, got {value}"

@@ -72,18 +72,22 @@ def _load_npy(path: Path, field: str) -> np.ndarray:
     except FileNotFoundError:
         raise DataError(path, field, "file is missing") from None
     except (ValueError, OSError, EOFError) as exc:
+        if "pickled" in str(exc):  # numpy's word for any file without the .npy header, text included
+            raise DataError(path, field, "not a NumPy .npy array file (no .npy header: text, or pickled data, "
+                                         "which is never loaded)") from None
         raise DataError(path, field, f"not a readable .npy array ({exc})") from None
     if not isinstance(arr, np.ndarray):
         raise DataError(path, field, "expected a single array (not an .npz archive)")
     return arr
 
 
-def load_poses_bounds(path: Path, expected_rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def load_poses_bounds(path: Path, expected_rows: int, item: str = "image") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read and validate an LLFF ``poses_bounds.npy`` (the LLFF and Plenoptic parsers read the same file).
 
     Args:
         path: the file.
         expected_rows: how many rows the folder's images / videos need (one per item, sorted).
+        item: what a row belongs to, for the message ("image" for LLFF, "camera video" for Plenoptic).
 
     Returns:
         c2w (N, 3, 4) OpenGL, hwf (N, 3), bounds (N, 2), all raw (not normalised).
@@ -95,7 +99,7 @@ def load_poses_bounds(path: Path, expected_rows: int) -> tuple[np.ndarray, np.nd
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
         raise DataError(path, "dtype", f"expected real numbers, got {arr.dtype}")
     if arr.shape[0] != expected_rows:
-        what = "images" if expected_rows != 1 else "image"
+        what = item + ("s" if expected_rows != 1 else "")
         raise DataError(path, "rows", f"has {arr.shape[0]} rows but the folder has {expected_rows} {what} "
                                       "(one row per item, sorted by name)")
     c2w, hwf, bounds = parse_poses_bounds(arr)

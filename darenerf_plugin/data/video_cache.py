@@ -21,6 +21,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -56,12 +57,14 @@ class VideoInfo:
         path: the file.
         frames: number of frames in the stream.
         width, height: frame size in pixels.
+        fps: the stream's average frame rate (None where the container gives none).
     """
 
     path: Path
     frames: int
     width: int
     height: int
+    fps: float | None = None
 
     @property
     def name(self) -> str:
@@ -88,6 +91,8 @@ def probe_video(path: Path) -> VideoInfo:
                 raise DataError(path, "video", "holds no video stream")
             stream = container.streams.video[0]
             n, w, h = int(stream.frames), int(stream.codec_context.width), int(stream.codec_context.height)
+            rate = stream.average_rate or stream.guessed_rate
+            fps = float(rate) if rate else None
             if n <= 0:  # some containers carry no frame count: count packets (demuxing decodes nothing)
                 n = sum(1 for p in container.demux(stream) if p.size)
                 container.seek(0)
@@ -107,7 +112,7 @@ def probe_video(path: Path) -> VideoInfo:
     if w * h > MAX_PIXELS:  # decoding one such frame would allocate gigabytes
         raise DataError(path, "video", f"header claims {w}x{h} pixels per frame (over {MAX_PIXELS}); refused before "
                                        "decoding")
-    return VideoInfo(path=path, frames=n, width=w, height=h)
+    return VideoInfo(path=path, frames=n, width=w, height=h, fps=fps if fps and math.isfinite(fps) else None)
 
 
 def _display_rotation(container, stream) -> float:

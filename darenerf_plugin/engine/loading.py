@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from pathlib import Path
 
 import torch
@@ -10,9 +11,9 @@ import torch
 from darenerf_plugin.configs import serialize
 from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine.pipeline import Pipeline, resolve_device
-from darenerf_plugin.engine.run_dir import load_run_config
+from darenerf_plugin.engine.run_dir import CONFIG_FILE, load_run_config
 from darenerf_plugin.engine.train_config import TrainConfig
-from darenerf_plugin.errors import ConfigError
+from darenerf_plugin.errors import ConfigError, FileError, RunWarning
 from darenerf_plugin.utils import heap
 
 
@@ -26,21 +27,42 @@ class LoadedRun:
     step: int
     train_seconds: float
     checkpoint: Path
+    checkpoint_warnings: list[str] = dataclasses.field(default_factory=list)
+    """Why newer checkpoints were passed over (unreadable ones), as warned; eval.json records them."""
 
 
-def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None) -> LoadedRun:
+def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None, data: Path | None = None) -> LoadedRun:
     """Rebuild the pipeline of ``run`` and load its latest (or the given) checkpoint.
 
-    The config is read from JSON (no pickle); the dataset is re-read from the path recorded in it.
+    The config is read from JSON (no pickle); the dataset is re-read from the path recorded in it, or from ``data``
+    when it has moved (the same scene in another folder: the checkpoint is still checked against config.json).
     """
     run = Path(run)
     config = load_run_config(run)
     saved_config = serialize.to_dict(config)
+    if data is not None:
+        data = Path(data).expanduser().resolve()
+        if not data.is_dir():
+            raise FileError(data, None, "--data: not a dataset folder")
+        config = dataclasses.replace(config, data=data, dataparser=dataclasses.replace(config.dataparser, data=data))
+    elif not Path(config.data).is_dir():
+        raise FileError(run / CONFIG_FILE, "data", f"the dataset the run was trained on, {config.data}, is gone "
+                                                   f"(moved? pass its new folder with --data)")
     dev = resolve_device(device)
+    skipped: list[str] = []
     if checkpoint is not None:
         path, data = checkpoint, ckpt.load_checkpoint(checkpoint, map_location=dev)
     else:  # an unreadable newest checkpoint is skipped with a warning naming it (and left in place)
-        found = ckpt.newest_readable(run, map_location=dev)
+        caught: list[warnings.WarningMessage] = []
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", RunWarning)
+                found = ckpt.newest_readable(run, map_location=dev)
+        finally:  # said again outside the recording, also when no readable checkpoint is left
+            for w in caught:
+                warnings.warn(w.message, w.category, stacklevel=2)
+                if issubclass(w.category, RunWarning):
+                    skipped.append(str(w.message))
         if found is None:
             raise ConfigError(f"{run}: no checkpoint to load (has the run trained a step?)")
         path, data = found
@@ -58,4 +80,5 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None) ->
     ckpt.check_matches(path, data, saved_config, pipeline.model)
     ckpt.load_model_state(pipeline.model, data["model"], source=path)
     pipeline.model.eval()
-    return LoadedRun(run, config, pipeline, int(data["step"]), float(data["trainer"]["train_seconds"]), path)
+    return LoadedRun(run, config, pipeline, int(data["step"]), float(data["trainer"]["train_seconds"]), path,
+                     skipped)

@@ -15,8 +15,10 @@ Layout::
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
+import shutil
 from pathlib import Path
 
 from darenerf_plugin.configs import serialize
@@ -113,6 +115,29 @@ def _open(run: Path, config: TrainConfig) -> tuple[Path, FileLock]:
         lock.release()
         raise
     return run, lock
+
+
+START_FILES = (CONFIG_FILE, "components.json", "metrics.jsonl", "events.log")
+"""What a start writes before its first step (with ``tensorboard/`` and the lock)."""
+
+
+def discard_failed_start(run: Path, lock: FileLock | None) -> None:
+    """Remove what a fresh start wrote when it fails before its first step (a flag that breaks the first step, an
+    out-of-memory): otherwise the folder holds a "run" with nothing in it that refuses the corrected command
+    ("already holds a run"). Called by the trainer of a fresh start only (no --resume: its config.json is its
+    own), with no checkpoint written; files it did not write stay, and so does a folder that is not empty then."""
+    if list_checkpoints(run):  # e.g. a signal before the first step: its checkpoint is a result
+        if lock is not None:
+            lock.release()
+        return
+    for name in START_FILES:  # while the lock is held: no other trainer can have taken the folder meanwhile
+        (run / name).unlink(missing_ok=True)
+    shutil.rmtree(run / "tensorboard", ignore_errors=True)
+    if lock is not None:
+        lock.release()
+    (run / LOCK_FILE).unlink(missing_ok=True)
+    with contextlib.suppress(OSError):  # not empty: someone else's files
+        run.rmdir()
 
 
 def load_run_config(run: Path) -> TrainConfig:

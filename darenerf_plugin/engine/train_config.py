@@ -9,7 +9,7 @@ from typing import Literal
 
 import tyro
 
-from darenerf_plugin.configs.checks import at_least, ray_chunk
+from darenerf_plugin.configs.checks import at_least, port, ray_chunk
 from darenerf_plugin.data.datamanager import DataManagerConfig
 from darenerf_plugin.data.dataparser import DataParserConfig
 from darenerf_plugin.models.base import ModelConfig
@@ -152,3 +152,4 @@ class TrainConfig:
             yield from at_least(name, getattr(self, name), 0)
         if self.train_chunk < -1:
             yield "train_chunk", f"must be -1 (automatic), 0 (whole batch) or a ray count, got {self.train_chunk}"
+        yield from port("viewer_port", self.viewer_port)

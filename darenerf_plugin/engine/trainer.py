@@ -22,7 +22,7 @@ from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
 from darenerf_plugin.engine.logging import NullLogger, RunLogger
 from darenerf_plugin.engine.optim import build_optimizer, lr_scale, set_lr
 from darenerf_plugin.engine.pipeline import Pipeline
-from darenerf_plugin.engine.run_dir import prepare_run_dir
+from darenerf_plugin.engine.run_dir import CONFIG_FILE, discard_failed_start, prepare_run_dir
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError, RunWarning, TrainingDiverged, UserError
 from darenerf_plugin.utils.locks import FileLock
@@ -174,6 +174,10 @@ class Trainer:
             warnings.warn(w.message, w.category, stacklevel=3)
         if found is not None:
             ckpt.check_matches(*found, serialize.to_dict(self.config), self.model)
+            step = int(found[1]["step"])
+            if step > self.config.max_steps:  # training on would do nothing, and the log would say it did
+                raise ConfigError(f"{found[0]}: the run is at step {step}, past --max-steps "
+                                  f"{self.config.max_steps}; nothing to train (a larger --max-steps continues it)")
         return found
 
     def _restore(self) -> None:
@@ -218,6 +222,8 @@ class Trainer:
         self.nonfinite_total = int(tr["nonfinite_total"])
         self.last_checkpoint = path
         self.logger.event(self.step, f"resumed from {path.name}")
+        if self.dist.is_main:  # config.json holds this session's settings (--max-steps, ...: those --resume may change)
+            serialize.save_json(self.config, self.run_dir / CONFIG_FILE)
 
     # ------------------------------------------------------------------------------------------- loop
     def _grads_finite(self) -> bool:
@@ -380,7 +386,9 @@ class Trainer:
         self.logger.image(self.step, "test_view", img)
 
     def train(self) -> Path:
-        """Train to ``max_steps``; returns the run folder."""
+        """Train to ``max_steps``; returns the run folder. A fresh start that fails in its first step leaves no
+        run folder behind (:func:`.run_dir.discard_failed_start`)."""
+        failed_start = False
         try:
             # the signal handlers stay in place while a lost rank is reported: torchrun sends SIGTERM to the
             # survivors right away, and the checkpoint must be written first
@@ -389,11 +397,17 @@ class Trainer:
                     return self._train(stop)
                 except ddp.RankLost as exc:
                     raise self._rank_lost(exc) from None
+        except BaseException:
+            failed_start = self.step == 0 and not self.config.resume and self.dist.is_main
+            raise
         finally:
             if self.prefetcher is not None:
                 self.prefetcher.close()
             ddp.shutdown(self.dist)
-            if self.lock is not None:
+            if failed_start:
+                self.logger.close()
+                discard_failed_start(self.run_dir, self.lock)
+            elif self.lock is not None:
                 self.lock.release()
 
     def _rank_lost(self, exc: ddp.RankLost) -> ddp.RankLost:

@@ -1,11 +1,13 @@
 """The colour decoder of TensoRF / HexPlane: a 3-layer MLP on features, view direction and their encodings."""
 
 import dataclasses
+from collections.abc import Iterator
 
 import torch
 from jaxtyping import Float
 from torch import Tensor, nn
 
+from darenerf_plugin.configs.checks import at_least
 from darenerf_plugin.kernels.regularizers import positional_encoding
 
 
@@ -19,6 +21,12 @@ class ColorMLPConfig:
     """Frequencies of the feature encoding (TensoRF / HexPlane D-NeRF: 2; HexPlane Plenoptic: 0)."""
     view_pe: int = 2
     """Frequencies of the view-direction encoding."""
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """A zero-width layer cannot carry colour; negative frequency counts mean nothing."""
+        yield from at_least("hidden", self.hidden, 1)
+        yield from at_least("feature_pe", self.feature_pe, 0)
+        yield from at_least("view_pe", self.view_pe, 0)
 
 
 class ColorMLP(nn.Module):

@@ -101,6 +101,11 @@ class PlaneFieldConfig(FieldConfig):
         """Negative loss weights reward roughness instead of penalising it."""
         for name in ("tv_spatial", "tv_temporal", "tv_time_axis_ratio", "l1_density", "l1_density_after_occupancy"):
             yield from at_least(name, getattr(self, name), 0.0)
+        # a pair without components, or a zero-width appearance basis, leaves the field nothing to learn with
+        for name in ("density_components", "app_components"):
+            if min(getattr(self, name)) < 1:
+                yield name, f"must be >= 1 per pair, got {' '.join(map(str, getattr(self, name)))}"
+        yield from at_least("app_dim", self.app_dim, 1)
 
 
 @dataclasses.dataclass

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from darenerf_plugin.configs.base import builds
+from darenerf_plugin.configs.checks import at_least
 from darenerf_plugin.data.batch import RayBatch
 from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext
 from darenerf_plugin.fields.plane_field import PlaneFieldConfig
@@ -51,6 +52,13 @@ class GridScheduleConfig:
     """Initial time resolution of the spatio-temporal planes (dynamic scenes)."""
     time_final: int = 24
     """Final time resolution (HexPlane D-NeRF: 16 -> 24, about a quarter to a half of the frame count)."""
+
+    def problems(self) -> Iterator[tuple[str, str]]:
+        """The schedule is log-spaced between the sizes: each must be a positive count."""
+        for name in ("init_voxels", "final_voxels", "time_init", "time_final"):
+            yield from at_least(name, getattr(self, name), 1)
+        if min(self.upsample_steps, default=0) < 0:
+            yield "upsample_steps", f"must be steps >= 0, got {' '.join(map(str, self.upsample_steps))}"
 
 
 @dataclasses.dataclass
@@ -119,6 +127,16 @@ class RadianceModelConfig(ModelConfig):
     of 128 samples)."""
 
     def problems(self) -> Iterator[tuple[str, str]]:
+        # a zero step or sample cap gives rays without samples (or infinitely many); a zero distance scale makes
+        # every sample transparent; a weight threshold of 1 or more evaluates the colour nowhere
+        if self.step_ratio <= 0:
+            yield "step_ratio", f"must be > 0 (voxels per sample step), got {self.step_ratio}"
+        yield from at_least("max_samples", self.max_samples, 1)
+        yield from at_least("ndc_samples", self.ndc_samples, 0)
+        if self.distance_scale <= 0:
+            yield "distance_scale", f"must be > 0, got {self.distance_scale}"
+        if not 0 <= self.weight_threshold < 1:
+            yield "weight_threshold", f"must be in [0, 1), got {self.weight_threshold}"
         if self.occlusion_weight < 0:
             yield "occlusion_weight", f"must be >= 0, got {self.occlusion_weight}"
         if not 0 < self.occlusion_fraction <= 1:

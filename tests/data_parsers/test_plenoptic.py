@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +18,10 @@ from darenerf_plugin.errors import DataError
 W, H, T = 32, 24, 8
 
 
-def write_video(path: Path, frames: np.ndarray) -> None:
+def write_video(path: Path, frames: np.ndarray, fps: int = 30) -> None:
     import imageio.v3 as iio
 
-    iio.imwrite(path, frames, plugin="pyav", codec="libx264", fps=30)
+    iio.imwrite(path, frames, plugin="pyav", codec="libx264", fps=fps)
 
 
 def clip(seed: int, n: int = T) -> np.ndarray:
@@ -225,6 +226,19 @@ def test_video_with_fewer_frames_than_its_siblings(video_scene, tmp_path):
     assert "cam03.mp4 [frame 6]" in msg and "has 6 frames" in msg and "8" in msg and "\n" not in msg
     # using only the first 6 frames everywhere is fine
     assert len(config(video_scene, tmp_path, max_frames=6).setup().get_outputs("train").images) == 18
+
+
+def test_a_camera_at_another_frame_rate_is_warned_of(video_scene, tmp_path):
+    """Frames are matched by index: a camera recorded at half the rate pairs other moments with the same times."""
+    from darenerf_plugin.errors import RunWarning
+
+    assert vc.probe_video(video_scene / "cam00.mp4").fps == pytest.approx(30.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RunWarning)
+        config(video_scene, tmp_path).setup().get_outputs("train")  # one rate: nothing to say
+    write_video(video_scene / "cam03.mp4", clip(2), fps=15)
+    with pytest.warns(RunWarning, match=r"cam03.mp4: 15 fps but cam00.mp4 has 30; frames are matched by index"):
+        config(video_scene, tmp_path).setup().get_outputs("train")
 
 
 def test_unreadable_video(video_scene, tmp_path):

@@ -87,6 +87,8 @@ CASES = [
     ("test_split_without_times", lambda s: _edit(s, "test", lambda m: [f.pop("time") for f in m["frames"]]),
      "transforms_test.json [frames[0].time]: the test split has no times but the train split has"),
     ("truncated_test_image", lambda s: _truncate(s / "test" / "r_1.png"), "r_1.png [transforms_test.json frames[1]]"),
+    ("missing_transform_matrix", lambda s: _edit(s, "train", lambda m: m["frames"][2].pop("transform_matrix")),
+     "transforms_train.json [frames[2].transform_matrix]: missing (every frame needs its 4x4 camera-to-world)"),
 ]
 
 
@@ -172,3 +174,22 @@ def test_plenoptic_video_link_leaving_the_dataset(tmp_path, cli):
     np.save(scene / "poses_bounds.npy", np.zeros((1, 17)))
     code, _, err = cli(train, "darenerf-train", ["hexplane", "--data", scene, "--output-dir", tmp_path / "o"])
     assert_one_line_error(code, err, "darenerf-train", "[videos cam00.mp4]: path 'cam00.mp4' leaves the dataset")
+
+
+def test_llff_poses_bounds_written_as_text(tmp_path, cli):
+    scene = llff_scene(tmp_path / "llff")
+    np.savetxt(scene / "poses_bounds.npy", np.load(scene / "poses_bounds.npy"))
+    code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", scene, "--output-dir", tmp_path / "o", *MICRO])
+    assert_one_line_error(code, err, "darenerf-train", "poses_bounds.npy [poses_bounds]: not a NumPy .npy array file "
+                                                       "(no .npy header: text, or pickled data, which is never loaded)")
+
+
+def test_plenoptic_pose_rows_are_counted_in_camera_videos(tmp_path, cli):
+    scene = tmp_path / "video"
+    scene.mkdir()
+    for i in range(2):
+        (scene / f"cam{i:02d}.mp4").write_bytes(b"x")
+    np.save(scene / "poses_bounds.npy", np.zeros((1, 17)))
+    code, _, err = cli(train, "darenerf-train", ["hexplane", "--data", scene, "--output-dir", tmp_path / "o"])
+    assert_one_line_error(code, err, "darenerf-train", "poses_bounds.npy [rows]: has 1 rows but the folder has 2 "
+                                                       "camera videos")

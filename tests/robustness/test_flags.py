@@ -25,6 +25,16 @@ BAD_FLAGS = [
     (["--keep-checkpoints", "0"], "--keep-checkpoints must be >= 1"),
     (["--max-steps", "0"], "--max-steps must be >= 1"),
     (["--train-chunk", "-5"], "--train-chunk must be -1 (automatic)"),
+    # values that used to fail in the first step with a traceback, or train a model that cannot learn
+    (["--model.step-ratio", "0"], "--model.step-ratio must be > 0"),
+    (["--model.max-samples", "0"], "--model.max-samples must be >= 1, got 0"),
+    (["--model.distance-scale", "0"], "--model.distance-scale must be > 0"),
+    (["--model.weight-threshold", "2"], "--model.weight-threshold must be in [0, 1), got 2.0"),
+    (["--model.field.density-components", "0", "0", "0"], "--model.field.density-components must be >= 1 per pair"),
+    (["--model.field.app-dim", "0"], "--model.field.app-dim must be >= 1, got 0"),
+    (["--model.field.mlp.hidden", "0"], "--model.field.mlp.hidden must be >= 1, got 0"),
+    (["--model.grid.time-init", "0"], "--model.grid.time-init must be >= 1, got 0"),
+    (["--viewer-port", "99999"], "--viewer-port must be a TCP port in 1..65535, got 99999"),
 ]
 
 
@@ -78,3 +88,17 @@ def test_render_chunk_flags_of_eval_render_and_report(chunk, tmp_path):
         render.main(render.RenderArgs(run=tmp_path, chunk=chunk))
     with pytest.raises(ConfigError, match=f"--eval-chunk {msg}"):
         report.main(["--data", str(tmp_path), "--output", str(tmp_path / "r"), "--eval-chunk", str(chunk)])
+
+
+@pytest.mark.parametrize("flags,needle", [
+    (["--port", "99999"], "--port must be a TCP port in 1..65535, got 99999"),
+    (["--port", "-1"], "--port must be a TCP port in 1..65535, got -1"),
+    (["--preview-seconds", "nan"], "--preview-seconds must be a finite number, got nan"),
+    (["--max-resolution", "8"], "--max-resolution must be >= 16, got 8"),
+])
+def test_viewer_flags_are_refused_before_its_server_starts(flags, needle, tmp_path, cli):
+    """A port the server cannot bind failed in viser's thread (a traceback) and left the command waiting forever."""
+    from darenerf_plugin.cli import view
+
+    code, _, err = cli(view.entrypoint, "darenerf-view", ["--run", tmp_path, *flags])
+    assert_one_line_error(code, err, "darenerf-view", needle)

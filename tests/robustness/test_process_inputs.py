@@ -65,6 +65,20 @@ def test_damaged_photos_are_counted(tmp_path, cli_fd):
     assert "libpng" not in err and tree(tmp_path / "ds") == [], line
 
 
+@pytest.mark.parametrize("flags,needle", [
+    (["--num-downscales", "-1"], "--num-downscales must be >= 0, got -1"),
+    (["--max-image-size", "0"], "--max-image-size must be >= 16, got 0"),
+    (["--min-registered", "nan"], "--min-registered must be a finite number, got nan"),
+    (["--min-registered", "1.5"], "--min-registered must be in (0, 1], got 1.5"),
+    (["--threads", "0"], "--threads must be -1 (all) or a thread count >= 1, got 0"),
+])
+def test_bad_flags_are_refused_before_the_photos_are_read(flags, needle, tmp_path, cli_fd):
+    _photos(tmp_path / "photos")
+    code, out, err = cli_fd(process, PROG, ["images", tmp_path / "photos", "--output", tmp_path / "ds", *flags])
+    assert_one_line_error(code, err, PROG, needle)
+    assert out == "" and not (tmp_path / "ds").exists()
+
+
 def test_too_few_photos_name_the_input_folder(tmp_path, cli_fd):
     _photos(tmp_path / "one", n=1)
     code, _, err = cli_fd(process, PROG, ["images", tmp_path / "one", "--output", tmp_path / "ds"])

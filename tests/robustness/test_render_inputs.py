@@ -163,6 +163,32 @@ def test_sweep_view_out_of_range_is_refused_before_any_test_view_is_rendered(run
     assert not out.exists()
 
 
+@pytest.mark.parametrize("flags,needle", [
+    (["--fps", "nan"], "--fps must be a finite number, got nan"),
+    (["--fps", "inf"], "--fps must be a finite number, got inf"),
+    (["--depth-png-scale", "nan"], "--depth-png-scale must be a finite number, got nan"),
+])
+def test_non_finite_flags_are_refused_before_the_first_frame(run, tmp_path, cli, flags, needle):
+    """A NaN fps passed the positivity check and failed in the video writer after the first frame was written; a NaN
+    depth scale wrote all-zero depth images."""
+    out = tmp_path / "out"
+    code, _, err = _render(cli, ["--run", run, "--path", "orbit", "--frames", "2", "--width", "8", "--height", "8",
+                                 "--output", out, *flags])
+    assert_one_line_error(code, err, "darenerf-render", needle)
+    assert not out.exists()
+
+
+def test_the_summary_names_the_videos_written(run, tmp_path, cli):
+    out = tmp_path / "out"
+    code, stdout, err = _render(cli, ["--run", run, "--path", "orbit", "--frames", "2", "--width", "8", "--height",
+                                      "8", "--outputs", "depth", "--output", out])
+    assert code == 0, err
+    videos = sorted(p.name for p in out.glob("*.mp4"))
+    assert videos == ["orbit_depth.mp4"]
+    last = stdout.strip().splitlines()[-1]
+    assert last.endswith(f"and {out / 'orbit_depth.mp4'}"), last
+
+
 @pytest.mark.parametrize("flag", ["--width", "--height"])
 def test_a_size_without_path_is_refused(run, tmp_path, cli, flag):
     out = tmp_path / "out"
@@ -267,3 +293,17 @@ def test_every_checkpoint_damaged_warns_of_the_newer_and_names_the_oldest(run, c
         "checkpoint"]
     assert_one_line_error(code, err, "darenerf-export", f"{_ckpt(run, 1)}: cannot read checkpoint", "no readable "
                           f"checkpoint is left in {run / 'checkpoints'} (none of its 2 reads)")
+
+
+def test_eval_json_records_a_newer_checkpoint_passed_over(run, cli):
+    """The evaluation falls back to the newest readable checkpoint with a warning; eval.json says so too, not only
+    the terminal (its step and checkpoint alone would not tell a newer one was there)."""
+    data = _ckpt(run, 2).read_bytes()
+    _ckpt(run, 3).write_bytes(data[:1000])  # a newer, truncated checkpoint
+    with pytest.warns(RunWarning):
+        code, _, err = cli(evaluate.entrypoint, "darenerf-eval", ["--run", run])
+    assert code == 0, err
+    result = json.loads((run / "eval.json").read_text())
+    assert result["steps"] == 2 and result["checkpoint"] == str(_ckpt(run, 2))
+    assert result["checkpoint_warnings"] == [f"{_ckpt(run, 3)}: cannot read checkpoint (damaged or not a torch.save "
+                                             "file); falling back to the previous checkpoint"]
