@@ -42,7 +42,9 @@ class BlenderDataParserConfig(DataParserConfig):
     far: float = 6.0
     """Far bound along the ray."""
     val_fallback_to_test: bool = True
-    """Use transforms_test.json for the val split when transforms_val.json is absent."""
+    """Use transforms_test.json for the val split when transforms_val.json is absent. The val split is part of the
+    dataparser API (``get_outputs("val")``, as nerfstudio's) for plugins; the commands here train on train and
+    evaluate on test, and never read transforms_val.json."""
 
 
 def _finite_number(value: object, path: Path, field: str) -> float:
