@@ -22,7 +22,7 @@ import shutil
 from pathlib import Path
 
 from darenerf_plugin.configs import serialize
-from darenerf_plugin.engine.checkpoint import IDENTITY_FREE, differences, list_checkpoints
+from darenerf_plugin.engine.checkpoint import IDENTITY, IDENTITY_FREE, differences, list_checkpoints
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import FileError, UserError
 from darenerf_plugin.utils.locks import FileLock, LockHeld
@@ -141,5 +141,13 @@ def discard_failed_start(run: Path, lock: FileLock | None) -> None:
 
 
 def load_run_config(run: Path) -> TrainConfig:
-    """The TrainConfig saved in a run folder."""
-    return serialize.load_json(TrainConfig, Path(run) / CONFIG_FILE)
+    """The TrainConfig saved in a run folder. A config written by an older version lacks newer fields, which take
+    their defaults; one that lacks a whole part of what identifies the run (its method, scene or model) was damaged
+    or edited, and defaults there would describe another run: it is refused, naming the part."""
+    path = Path(run) / CONFIG_FILE
+    cfg = serialize.load_json(TrainConfig, path)
+    raw = json.loads(path.read_text())
+    for key in IDENTITY:
+        if key not in raw:
+            raise FileError(path, key, "missing: the run's config is incomplete (damaged or edited by hand)")
+    return cfg

@@ -78,3 +78,16 @@ def test_a_run_whose_dataset_moved_is_read_with_data(static_scene, tmp_path, cli
     assert json.loads((out / "eval.json").read_text())["steps"] == 1
     code, _, err = cli(evaluate.entrypoint, "darenerf-eval", ["--run", out, "--data", tmp_path / "nowhere"])
     assert_one_line_error(code, err, "darenerf-eval", "nowhere: --data: not a dataset folder")
+
+
+def test_a_config_missing_what_identifies_the_run_names_it(static_scene, tmp_path, cli):
+    """With its model section deleted, config.json used to take the default model and the checkpoint was blamed
+    ("written by a different run")."""
+    out = tmp_path / "run"
+    Trainer(_config(static_scene, out, "--max-steps", "1"), quiet=True).train()
+    cfg = json.loads((out / "config.json").read_text())
+    del cfg["model"]
+    (out / "config.json").write_text(json.dumps(cfg))
+    code, _, err = cli(evaluate.entrypoint, "darenerf-eval", ["--run", out])
+    assert_one_line_error(code, err, "darenerf-eval", f"{out / 'config.json'} [model]: missing: the run's config is "
+                                                      "incomplete")
