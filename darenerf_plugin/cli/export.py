@@ -9,7 +9,7 @@ from typing import Literal
 import tyro
 
 from darenerf_plugin.cli.common import cli_errors, run_dir_arg
-from darenerf_plugin.configs.checks import check_config
+from darenerf_plugin.configs.checks import check_config, flag
 
 PROG = "darenerf-export"
 
@@ -54,8 +54,9 @@ def main(args: ExportArgs) -> Path:
     try:
         options = ExportOptions(bits=args.bits, lowpass_bits=args.lowpass_bits, highpass_bits=args.highpass_bits,
                                 values_codec=args.values_codec, network_bits=args.network_bits)
-    except ValueError as exc:  # "bits must be in 1..16, got 17"
-        raise ConfigError(str(exc)) from None
+    except ValueError as exc:  # "lowpass_bits must be in 1..16, got 17": named as the flag it came from
+        field, _, rest = str(exc).partition(" ")
+        raise ConfigError(f"{flag([field])} {rest}" if field.isidentifier() else str(exc)) from None
     run = run_dir_arg(args.run)
     loaded = load_run(run, device=args.device, data=args.data)
     out = args.output or run / f"model{SUFFIX}"

@@ -39,12 +39,12 @@ _SOURCES = [Path(__file__).with_name(n)
 
 def _ninja_on_path() -> None:
     """torch looks for the ``ninja`` executable on PATH; the pip package puts it beside the interpreter, which is
-    not on PATH when a console script is run without activating its virtual environment."""
-    import shutil
+    not on PATH when a console script is run without activating its virtual environment. The package's ninja goes
+    first even when PATH has another one: two ninja versions read each other's build log as stale (ninja 1.12
+    changed its format), so a command run with the environment activated and one run without it rebuilt the
+    kernels for each other, 45-50 s each time, in the one build folder."""
     import sys
 
-    if shutil.which("ninja"):
-        return
     candidates = [os.path.dirname(sys.executable)]
     try:
         import ninja  # type: ignore[import-not-found]
@@ -52,9 +52,11 @@ def _ninja_on_path() -> None:
         candidates.insert(0, ninja.BIN_DIR)
     except Exception:
         pass
+    path = os.environ.get("PATH", "")
     for d in candidates:
         if os.path.exists(os.path.join(d, "ninja")):
-            os.environ["PATH"] = d + os.pathsep + os.environ.get("PATH", "")
+            if path.split(os.pathsep)[0] != d:
+                os.environ["PATH"] = d + os.pathsep + path
             return
 
 

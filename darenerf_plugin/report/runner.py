@@ -122,7 +122,7 @@ class ReportSettings:
 
     def __post_init__(self) -> None:
         if any(b <= 0 or not math.isfinite(b) for b in self.budgets):
-            raise ConfigError(f"budgets must be positive seconds, got {list(self.budgets)}")
+            raise ConfigError(f"--budgets must be positive seconds, got {list(self.budgets)}")
         if any(s < 1 for s in self.steps):
             raise ConfigError(f"step checkpoints must be >= 1, got {list(self.steps)}")
         if self.eval_images < 1:
@@ -397,8 +397,8 @@ class VariantRunner:
             keep = [extra[j] for j in evenly_spaced(len(extra), n)] if n and extra else []
             ids = sorted(set(subset) | set(keep))
             return ids, len(ids) < len(want)
-        n = max(afford, 1)
-        return [subset[j] for j in evenly_spaced(len(subset), n)], True
+        ids = [subset[j] for j in evenly_spaced(len(subset), max(afford, 1))]
+        return ids, len(ids) < len(want)  # one image is never cut below: a subset of one is not "cut"
 
     # --------------------------------------------------------------------------------------------- evaluate
     def evaluate(self, triggers: list[dict[str, Any]], final: bool, stop_reason: str | None = None) -> None:
@@ -665,11 +665,15 @@ def run_report(mode: str, title: str, summary_columns: tuple[str, ...], data: Pa
     if report_path.is_file():
         try:
             old = json.loads(report_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            old = {}
-        if old.get("mode") != mode or old.get("scene", {}).get("data") != str(data):
-            raise UserError(f"{output} holds a {old.get('mode', 'unknown')} report on "
-                            f"{old.get('scene', {}).get('data')}; choose another --output")
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+            old = None
+        # a damaged report.json is rebuilt from the variants' entries (each one still checked against this report's
+        # settings below); only a readable one of another report or scene is refused
+        readable = (isinstance(old, dict) and isinstance(old.get("mode"), str) and isinstance(old.get("scene"), dict)
+                    and isinstance(old["scene"].get("data"), str))
+        if readable and (old["mode"] != mode or old["scene"]["data"] != str(data)):
+            raise UserError(f"{output} holds a report of mode {old['mode']} on {old['scene']['data']}; choose "
+                            f"another --output")
     nets, missing = ev.available_nets(ev.lpips_nets_for(settings.lpips, scene.family))
     # plan everything first, so a settings clash is reported before any training starts
     plans = []

@@ -146,9 +146,26 @@ def test_rerun_reuses_finished_results_and_refuses_other_settings(report_run):
     with pytest.raises(UserError, match="different settings.*budgets"):
         run_report("compare", "test report", MODES["compare"].summary_columns, scene, out, variants,
                    settings(budgets=(0.6, 2.0)), quiet=True, render=False)
-    with pytest.raises(UserError, match="holds a compare report"):
+    with pytest.raises(UserError, match="holds a report of mode compare on "):
         run_report("levels", "t", (), scene, out, variants, settings(), quiet=True, render=False)
     assert {p: p.stat().st_mtime_ns for p in out.rglob("report_entry.json")} == before
+
+
+def test_a_damaged_report_json_is_rebuilt_from_the_entries(report_run, tmp_path):
+    """A truncated report.json used to refuse the folder ("holds a unknown report on None"): the variants' entries
+    are intact, so the same command rebuilds it without training."""
+    import shutil
+
+    scene, out, variants, report = report_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    text = (copy / "report.json").read_text()
+    (copy / "report.json").write_text(text[:300])
+    again = run_report("compare", "test report", MODES["compare"].summary_columns, scene, copy, variants, settings(),
+                       quiet=True)
+    assert [v["evaluations"] for v in again["variants"]] == [v["evaluations"] for v in report["variants"]]
+    assert all(v["sessions"] == 1 for v in again["variants"]) and again["complete"]
+    assert json.loads((copy / "report.json").read_text())["variants"] == again["variants"]
 
 
 def test_results_recorded_before_a_config_field_existed_are_reused(report_run, tmp_path):
@@ -268,6 +285,18 @@ def test_max_steps_before_the_budget_ends_the_variant(tmp_path_factory):
     assert all(e["model_file"] == file_settings() for e in entry["evaluations"])
     assert entry["fingerprint"]["model_file"] == file_settings()
     assert "- compressed sizes: model file version 2, DTCWT lowpass 6 / highpass 5 bits, dense 8" in md
+
+
+def test_an_evaluation_on_all_its_planned_images_is_not_marked_cut(tmp_path_factory):
+    """With no allowance left an intermediate evaluation keeps one image; when one was planned (--eval-images 1)
+    nothing was cut, and report.md must not mark it with the "fewer images than planned" footnote."""
+    scene = _scene(tmp_path_factory)
+    out = tmp_path_factory.mktemp("nocut") / "out"
+    report = run_report("compare", "t", (), scene, out, [Variant("hexplane", "hexplane")],
+                        settings(budgets=(), steps=(2,), max_steps=4, max_overhead=1e-6), quiet=True)
+    (first, final) = report["variants"][0]["evaluations"]
+    assert first["num_images"] == 1 and not first["shrunk"]
+    assert "fewer images than planned" not in (out / render.MD_FILE).read_text()
 
 
 def test_sizes_measured_under_other_file_settings_are_re_encoded_not_retrained(tmp_path_factory):

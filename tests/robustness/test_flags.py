@@ -102,3 +102,14 @@ def test_viewer_flags_are_refused_before_its_server_starts(flags, needle, tmp_pa
 
     code, _, err = cli(view.entrypoint, "darenerf-view", ["--run", tmp_path, *flags])
     assert_one_line_error(code, err, "darenerf-view", needle)
+
+
+@pytest.mark.parametrize("flags,needle", [
+    (["--lowpass-bits", "0"], "--lowpass-bits must be in 1..16, got 0"),
+    (["--bits", "33"], "--bits must be in 1..16, got 33"),
+])
+def test_export_bit_depths_are_named_by_their_flag(flags, needle, tmp_path, cli):
+    from darenerf_plugin.cli import export
+
+    code, _, err = cli(export.entrypoint, "darenerf-export", ["--run", tmp_path, *flags])
+    assert_one_line_error(code, err, "darenerf-export", needle)
