@@ -51,7 +51,7 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None, da
     dev = resolve_device(device)
     skipped: list[str] = []
     if checkpoint is not None:
-        path, data = checkpoint, ckpt.load_checkpoint(checkpoint, map_location=dev)
+        path, state = checkpoint, ckpt.load_checkpoint(checkpoint, map_location=dev)
     else:  # an unreadable newest checkpoint is skipped with a warning naming it (and left in place)
         caught: list[warnings.WarningMessage] = []
         try:
@@ -65,10 +65,10 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None, da
                     skipped.append(str(w.message))
         if found is None:
             raise ConfigError(f"{run}: no checkpoint to load (has the run trained a step?)")
-        path, data = found
+        path, state = found
     if config.datamanager.ndc == "auto":
         # rebuild in the ray space the run was trained in, whatever the automatic choice says today
-        trained_ndc = data["trainer"].get("ndc")
+        trained_ndc = state["trainer"].get("ndc")
         if trained_ndc is not None:
             dm = dataclasses.replace(config.datamanager, ndc="on" if trained_ndc else "off")
         else:  # a checkpoint from before ray spaces were recorded: NDC then went to every forward-facing capture
@@ -77,8 +77,8 @@ def load_run(run: Path, device: str = "auto", checkpoint: Path | None = None, da
     torch.manual_seed(config.seed)
     heap.configure(config.cpu_heap)
     pipeline = Pipeline(config, dev, training=False)
-    ckpt.check_matches(path, data, saved_config, pipeline.model)
-    ckpt.load_model_state(pipeline.model, data["model"], source=path)
+    ckpt.check_matches(path, state, saved_config, pipeline.model)
+    ckpt.load_model_state(pipeline.model, state["model"], source=path)
     pipeline.model.eval()
-    return LoadedRun(run, config, pipeline, int(data["step"]), float(data["trainer"]["train_seconds"]), path,
+    return LoadedRun(run, config, pipeline, int(state["step"]), float(state["trainer"]["train_seconds"]), path,
                      skipped)
