@@ -216,7 +216,7 @@ def eval_json(loaded: Any, ev: ImageEvaluation, extra_results: dict[str, Any] | 
         "method_name": loaded.config.method_name,
         "scene": str(loaded.config.data),
         "checkpoint": str(loaded.checkpoint),
-        "checkpoint_warnings": list(getattr(loaded, "checkpoint_warnings", [])),  # newer ones passed over, and why
+        "checkpoint_warnings": list(loaded.checkpoint_warnings),  # newer checkpoints passed over, and why
         "steps": loaded.step,
         "train_seconds": loaded.train_seconds,
         "device": str(pipeline.datamanager.device),

@@ -120,9 +120,10 @@ def render_markdown(report: dict[str, Any]) -> str:
     budgets = st["budgets"]
     lines.append(f"- budgets (training seconds): {', '.join(f'{b:g}' for b in budgets) or 'none (train to max_steps)'}"
                  f"; step checkpoints: {', '.join(str(s) for s in st['steps']) or 'none'}")
-    given = any(str(a).split("=")[0] == "--max-steps" for a in st["train_args"])
-    steps_from = "extra flags" if given else "preset"
-    lines.append(f"- preset `{st['preset']}`, max_steps {st['max_steps'] if st['max_steps'] is not None else steps_from}"
+    # without --max-steps each variant's comes from its training config (the preset, or the extra flags)
+    own = sorted({v["max_steps"] for v in report["variants"] if v.get("max_steps") is not None})
+    steps = st["max_steps"] if st["max_steps"] is not None else (" / ".join(map(str, own)) or "preset")
+    lines.append(f"- preset `{st['preset']}`, max_steps {steps}"
                  f", seed {st['seed']}, device `{st['device']}`, threads {st['threads'] or 'default'}"
                  + (f", extra flags `{' '.join(st['train_args'])}`" if st["train_args"] else ""))
     if st.get("turns"):  # (without turns the variants trained one after the other here, or in other commands)

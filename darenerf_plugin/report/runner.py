@@ -580,22 +580,19 @@ def _remeasure(entry: dict[str, Any], fp: dict[str, Any], run_dir: Path, setting
     say(f"{done} size(s) re-measured" + (f", {dropped} dropped (checkpoint no longer kept)" if dropped else ""))
 
 
-def run_in_turns(runners: list[VariantRunner], turns: Turns,
-                 on_done: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
-    """Run every runner in its own thread, one training at a time (:class:`.turns.Turns`); returns their entries
-    in order. ``on_done`` gets each entry as its variant finishes, one call at a time, from that variant's thread
-    while it still holds its turn (the report writes report.json there, as the sequential path does after each
-    variant). The first failure stops the others and is raised; Ctrl-C or SIGTERM makes each checkpoint and stop."""
-    done: dict[int, dict[str, Any]] = {}
+def run_in_turns(runners: list[VariantRunner], turns: Turns, on_done: Callable[[dict[str, Any]], None]) -> None:
+    """Run every runner in its own thread, one training at a time (:class:`.turns.Turns`). ``on_done`` gets each
+    entry as its variant finishes, one call at a time, from that variant's thread while it still holds its turn (the
+    report writes report.json there, as the sequential path does after each variant). The first failure stops the
+    others and is raised; Ctrl-C or SIGTERM makes each checkpoint and stop."""
     errors: list[BaseException] = []
     lock = threading.Lock()
 
     def work(i: int, runner: VariantRunner) -> None:
         try:
-            done[i] = runner.run()
-            if on_done is not None:
-                with lock:
-                    on_done(done[i])
+            entry = runner.run()
+            with lock:
+                on_done(entry)
         except Aborted:
             pass
         except BaseException as exc:  # noqa: BLE001 -- handed to the main thread, which raises it
@@ -625,7 +622,6 @@ def run_in_turns(runners: list[VariantRunner], turns: Turns,
         raise
     if errors:
         raise errors[0]
-    return [done[i] for i in sorted(done)]
 
 
 def _join(ended: list[Any]) -> None:

@@ -110,7 +110,7 @@ def test_results_lpips_is_the_papers_backbone(family, net, monkeypatch):
     pipeline = types.SimpleNamespace(train=types.SimpleNamespace(family=family), model=torch.nn.Linear(2, 3),
                                      datamanager=types.SimpleNamespace(device="cpu"))
     loaded = types.SimpleNamespace(pipeline=pipeline, config=types.SimpleNamespace(data=types.SimpleNamespace(
-        name="s"), method_name="m"), checkpoint="c", step=1, train_seconds=1.0)
+        name="s"), method_name="m"), checkpoint="c", checkpoint_warnings=[], step=1, train_seconds=1.0)
     r = eval_json(loaded, ev)["results"]
     assert paper_lpips_net(family) == net and r["lpips"] == r[f"lpips_{net}"]
     assert r["lpips_std"] == pytest.approx(float(torch.tensor([0.1, 0.3]).std()) * (2 if net == "vgg" else 1))

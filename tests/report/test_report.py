@@ -114,6 +114,9 @@ def test_json_renders_to_the_same_md_and_png(report_run, tmp_path):
         assert p.read_bytes() == (out / p.name).read_bytes(), p.name
     # the tables show the JSON's numbers
     md = (out / render.MD_FILE).read_text()
+    # no --max-steps: the settings line gives the variants' own (from their training config), not a word
+    assert saved["settings"]["max_steps"] is None
+    assert f", max_steps {saved['variants'][0]['max_steps']}, seed" in md
     section = md.split("## PSNR at each wall-clock budget")[1].split("\n\n")[1]
     rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]] for r in section.splitlines()[2:]}
     for entry in saved["variants"]:
