@@ -66,6 +66,11 @@ class RunWarning(UserWarning):
     """Something the user should know that does not stop the command (printed as one ``warning:`` line)."""
 
 
+class KernelWarning(RunWarning, RuntimeWarning):
+    """The compiled CPU kernels: a fallback to PyTorch operations, or a leftover of a killed build cleared away
+    (a RuntimeWarning to ``warnings`` filters, one ``warning:`` line at the command line like every RunWarning)."""
+
+
 class TrainingDiverged(Exception):
     """Training stopped after too many consecutive non-finite steps (exit status 3)."""
 

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from darenerf_plugin import registry
 from darenerf_plugin.cli.common import cli_errors
 from darenerf_plugin.launch import TRAIN_PROG as PROG
 from darenerf_plugin.launch import build_config
+
+if TYPE_CHECKING:
+    from darenerf_plugin.engine.trainer import Trainer
 
 
 def _usage() -> str:
@@ -19,6 +24,13 @@ def _usage() -> str:
     for name, spec in registry.methods().items():
         lines.append(f"  {name:<14} {spec.description} [{'/'.join(spec.scene_kinds)}]")
     return "\n".join(lines)
+
+
+def _finished(trainer: Trainer, run: Path) -> str:
+    steps = trainer.config.max_steps
+    if trainer.already_finished:
+        return f"[darenerf] the run had already finished its {steps} steps (nothing trained, nothing rewritten): {run}"
+    return f"[darenerf] finished {steps} steps: {run}"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -38,13 +50,13 @@ def main(argv: list[str] | None = None) -> None:
     if not (cfg.viewer and is_main_process()):  # under torchrun the first process serves the viewer
         run = trainer.train()
         if is_main_process():
-            print(f"[darenerf] finished {cfg.max_steps} steps: {run}")
+            print(_finished(trainer, run))
         return
     from darenerf_plugin.viewer.training import training_viewer
 
     with training_viewer(trainer) as viewer:
         run = trainer.train()
-        print(f"[darenerf] finished {cfg.max_steps} steps: {run}")
+        print(_finished(trainer, run))
         viewer.linger()
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import os
+import re
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
@@ -158,7 +159,12 @@ def stream_seed(seed: int, stream: int, rank: int, step: int) -> int:
 
 
 def _lost(exc: BaseException) -> RankLost:
+    """gloo's first sentence, without its source location: "[.../tcp/pair.cc:537] Read error [127.0.0.1]:30617:
+    Connection reset by peer. This is typically caused by ..." -> "Read error [127.0.0.1]:30617: Connection reset
+    by peer"."""
     detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    detail = re.sub(r"^\[[^\]]*\.(?:cc|cpp|h|hpp):\d+\]\s*", "", detail)
+    detail = re.split(r"(?<=[a-z])\.\s", detail, maxsplit=1)[0].rstrip(".")
     return RankLost(detail[:200])
 
 

@@ -46,14 +46,42 @@ def _append(fh: Any, text: str) -> None:
         raise FileError(fh.name, None, f"cannot write ({exc.strerror or exc})") from None
 
 
+def final_logged(run: Path, step: int) -> bool:
+    """Whether metrics.jsonl holds the final evaluation of ``step`` (a line cut short by a crash is skipped)."""
+    try:
+        lines = (run / "metrics.jsonl").read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return False
+    for text in reversed(lines):
+        try:
+            line = json.loads(text)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(line, dict) and line.get("final") and line.get("step") == step:
+            return True
+    return False
+
+
+def _open_log(path: Path) -> Any:
+    """A log file opened to append lines; a last line cut short (a process killed while writing it, or a full disk)
+    is ended first, so that the next line starts a line of its own and readers skip only the cut one."""
+    fh = open(path, "a+b", buffering=0)
+    if fh.tell() > 0:
+        fh.seek(-1, 2)
+        if fh.read(1) != b"\n":
+            fh.write(b"\n")
+    fh.close()
+    return open(path, "a", buffering=1, encoding="utf-8")
+
+
 class RunLogger:
     """Writes everything a run logs. ``quiet`` turns off console output (files are still written)."""
 
     def __init__(self, run: Path, quiet: bool = False):
         self.run = Path(run)
         self.quiet = quiet
-        self.metrics = open(self.run / "metrics.jsonl", "a", buffering=1)
-        self.events = open(self.run / "events.log", "a", buffering=1)
+        self.metrics = _open_log(self.run / "metrics.jsonl")
+        self.events = _open_log(self.run / "events.log")
         self._tb = None
         try:
             from torch.utils.tensorboard import SummaryWriter

@@ -19,7 +19,7 @@ from darenerf_plugin.data.prefetch import BatchPrefetcher
 from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine import distributed as ddp
 from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
-from darenerf_plugin.engine.logging import NullLogger, RunLogger
+from darenerf_plugin.engine.logging import NullLogger, RunLogger, final_logged
 from darenerf_plugin.engine.optim import build_optimizer, lr_scale, set_lr
 from darenerf_plugin.engine.pipeline import Pipeline
 from darenerf_plugin.engine.run_dir import CONFIG_FILE, discard_failed_start, prepare_run_dir
@@ -73,6 +73,45 @@ class Trainer:
         # rays each rank draws per step: the batch is the global one, split evenly, so a config means the same run
         # whatever the number of processes
         self.rank_batch = config.datamanager.batch_size // world
+        self.lock: FileLock | None = None  # rank 0's, once it made the run folder
+        self.prefetcher: BatchPrefetcher | None = None
+        self.step = 0
+        self.train_seconds = 0.0
+        self.reset_step = 0
+        self.nonfinite_total = 0
+        self.nonfinite_run = 0
+        self.ray_terms: tuple[str, ...] = ()  # the loss terms the model declared per-ray in the last step
+        self.last_checkpoint: Path | None = None
+        self.already_finished = False  # train() resumed a finished run and left it as it was
+        self.last_scalars: dict[str, float] | None = None  # of the latest step that was not skipped (viewer)
+        self.stop_requested: list[int] = []  # signals received (filled while train() runs)
+        self._events_this_step = False
+        self._stop_agreed: list[int] = []  # under torchrun: the signal every rank agreed to stop on
+        self.logger: RunLogger | NullLogger = NullLogger()
+        try:
+            self._start()
+            self.optimizer = build_optimizer(config.optim, self.model.param_groups())
+            if self.dist.is_main:
+                self.logger = RunLogger(self.run_dir, quiet=quiet)
+            self.logger.components(self.pipeline.components, config)
+            if self.dist.enabled:
+                self.logger.event(0, f"data parallel: {world} processes ({self.dist.backend}), {self.rank_batch} "
+                                     f"rays each per step")
+            if config.resume:
+                self._restore()
+        except BaseException as exc:
+            # a signal (torchrun sends SIGTERM to every rank once one fails) or a lost process before the first
+            # step: rank 0 removes what this fresh start wrote, so the same command can simply be run again
+            self._abandon_start()
+            if isinstance(exc, ddp.RankLost):
+                raise ddp.RankLost(f"rank {self.dist.rank}: another process of the run stopped before the first "
+                                   f"step ({exc}); nothing was trained; run the same torchrun command again"
+                                   ) from None
+            raise
+
+    def _start(self) -> None:
+        """Build the pipeline, the run folder and the checkpoint to resume from (collectives under torchrun)."""
+        config = self.config
         torch.manual_seed(config.seed)  # plane initialisation draws from the global generator
         # rank 0 first: it writes shared caches (importance weights) once and reports a bad input once; the
         # sampler's precompute runs here, before the training clock starts
@@ -89,31 +128,21 @@ class Trainer:
                            if self.datamanager.prefetches() else None)
         ddp.broadcast_parameters(self.dist, self.model)
         # rank 0 alone owns (and locks) the run folder; the others learn its path (the default one holds a timestamp)
-        self.lock: FileLock | None = None
         self.run_dir = ddp.main_first(self.dist, self._open_run_dir, share=True)
         self._resume_notes: list[str] = []
         # rank 0 reads and checks the checkpoint --resume continues from and sends it to the others
         self._resume_from: tuple[Path, dict[str, Any]] | None = (
             ddp.main_first(self.dist, self._find_resume_checkpoint, share=True) if config.resume else None)
-        self.optimizer = build_optimizer(config.optim, self.model.param_groups())
-        self.step = 0
-        self.train_seconds = 0.0
-        self.reset_step = 0
-        self.nonfinite_total = 0
-        self.nonfinite_run = 0
-        self.ray_terms: tuple[str, ...] = ()  # the loss terms the model declared per-ray in the last step
-        self.last_checkpoint: Path | None = None
-        self.last_scalars: dict[str, float] | None = None  # of the latest step that was not skipped (viewer)
-        self.stop_requested: list[int] = []  # signals received (filled while train() runs)
-        self._events_this_step = False
-        self._stop_agreed: list[int] = []  # under torchrun: the signal every rank agreed to stop on
-        self.logger = RunLogger(self.run_dir, quiet=quiet) if self.dist.is_main else NullLogger()
-        self.logger.components(self.pipeline.components, config)
-        if self.dist.enabled:
-            self.logger.event(0, f"data parallel: {world} processes ({self.dist.backend}), {self.rank_batch} rays "
-                                 f"each per step")
-        if config.resume:
-            self._restore()
+
+    def _abandon_start(self) -> None:
+        if self.prefetcher is not None:
+            self.prefetcher.close()
+        self.logger.close()
+        if self.lock is not None and not self.config.resume:
+            discard_failed_start(self.run_dir, self.lock)
+        elif self.lock is not None:
+            self.lock.release()
+        self.lock = None
 
     def _open_run_dir(self) -> Path:
         self.run_dir, self.lock = prepare_run_dir(self.config)
@@ -450,6 +479,9 @@ class Trainer:
             agreed = self._stop_agreed if self.dist.enabled else stop
             interval: list[float] = [0, 0.0]  # steps and seconds since time was last read
             rate = 0.0
+            # resumed where the run ended (the demo command run again): its checkpoint holds this step already
+            at_end = (self.step == cfg.max_steps and self.last_checkpoint is not None
+                      and ckpt.checkpoint_step(self.last_checkpoint) == self.step)
             while self.step < cfg.max_steps:
                 if agreed:
                     path = self.save()
@@ -486,10 +518,17 @@ class Trainer:
                 if self.step % cfg.checkpoint_every == 0 and self.step != cfg.max_steps and self.nonfinite_run == 0:
                     self._check_ranks_agree()
                     self.save()
-        self._check_ranks_agree()
-        self.save()
+        if not at_end:
+            self._check_ranks_agree()
+            self.save()
         ddp.leave_together(self.dist)  # the final evaluation is rank 0's alone: no rank waits in a collective
-        if self.dist.is_main:
+        if at_end and self.dist.is_main and final_logged(self.run_dir, self.step):
+            # nothing to train and the final evaluation is in metrics.jsonl: the run is left as it is (an
+            # interruption during that evaluation leaves none, and the resume below does it)
+            self.already_finished = True
+            self.logger.event(self.step, f"resumed at --max-steps {cfg.max_steps}: the run is finished, "
+                                         "nothing to train")
+        elif self.dist.is_main:
             final = self.evaluate_psnr(cfg.eval_images)
             if stop:  # a signal during the final evaluation: the final checkpoint is written, stop now
                 raise Interrupted(stop[0], self.last_checkpoint)

@@ -30,6 +30,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from darenerf_plugin.errors import KernelWarning
 from darenerf_plugin.utils.locks import FileLock, LockHeld
 
 _SOURCES = [Path(__file__).with_name(n)
@@ -98,7 +99,7 @@ def build_folder(src: str | None = None) -> tuple[str, Path]:
 
 def _unavailable(why: str) -> None:
     warnings.warn(f"native CPU plane-sampling kernel unavailable, using embedding_bag instead ({why})",
-                  RuntimeWarning, stacklevel=3)
+                  KernelWarning, stacklevel=3)
 
 
 @functools.lru_cache(maxsize=1)
@@ -131,7 +132,7 @@ def load() -> Any | None:
         stale = folder / "lock"
         if stale.exists():  # torch's own baton, left by a build that was killed: nobody else builds while we hold
             stale.unlink(missing_ok=True)
-            warnings.warn(f"removed a stale build lock left by a killed build: {stale}", RuntimeWarning, stacklevel=2)
+            warnings.warn(f"removed a stale build lock left by a killed build: {stale}", KernelWarning, stacklevel=2)
         if not (folder / f"{name}.so").exists():
             print(f"darenerf: compiling the CPU kernel, once (cached in {folder})", file=sys.stderr, flush=True)
         return cpp_extension.load_inline(

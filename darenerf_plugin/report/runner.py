@@ -46,6 +46,7 @@ its wall time.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -58,7 +59,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import torch
@@ -605,12 +606,23 @@ def run_in_turns(runners: list[VariantRunner], turns: Turns, on_done: Callable[[
     ended = [threading.Event() for _ in runners]
     threads = [threading.Thread(target=work, args=(i, r), name=f"report-{r.variant.name}", daemon=True)
                for i, r in enumerate(runners)]
-    for t in threads:
-        t.start()
+    with _ctrl_c_raises():
+        _start_and_wait(threads, ended, turns, errors)
+    if errors:
+        raise errors[0]
+
+
+def _start_and_wait(threads: list[threading.Thread], ended: list[Any], turns: Turns,
+                    errors: list[BaseException]) -> None:
     try:
+        for t in threads:
+            t.start()
         _join(ended)
     except (KeyboardInterrupt, Terminated) as exc:  # Ctrl-C, or the console scripts' SIGTERM handler
         turns.stop(signal.SIGINT if isinstance(exc, KeyboardInterrupt) else signal.SIGTERM)
+        for t, e in zip(threads, ended):
+            if t.ident is None:  # the signal came before this variant's thread was started: nothing to stop
+                e.set()
         while True:  # each variant is writing its checkpoint: a repeated Ctrl-C must not cut that short
             try:
                 _join(ended)
@@ -620,8 +632,22 @@ def run_in_turns(runners: list[VariantRunner], turns: Turns, on_done: Callable[[
         if errors:
             raise errors[0] from None
         raise
-    if errors:
-        raise errors[0]
+
+
+@contextlib.contextmanager
+def _ctrl_c_raises() -> Iterator[None]:
+    """SIGINT raises KeyboardInterrupt in the main thread while the variants train, even where it was ignored (a
+    background job of a shell script): the trainer of a sequential report installs its own handler, which does
+    the same, and the variants' threads cannot."""
+    try:
+        old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:  # not in the main thread: signals are not ours to set
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _join(ended: list[Any]) -> None:

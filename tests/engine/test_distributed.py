@@ -262,3 +262,12 @@ def test_leaving_the_group_ends_its_threads_although_the_optimiser_imports_dynam
     # the cause the setup works around: dynamo imported while the group exists keeps the group (and its threads)
     # alive through destroy_process_group
     assert all(after > 0 for _, after in _gloo_threads_after_leaving(tmp_path, "import-after-group"))
+
+
+def test_a_lost_peer_is_named_by_gloos_first_sentence_without_its_source_location():
+    raw = ("[/__w/pytorch/pytorch/third_party/gloo/gloo/transport/tcp/pair.cc:537] Read error [127.0.0.1]:30617: "
+           "Connection reset by peer. This is typically caused by a remote worker hanging or bugs in the applic")
+    assert str(ddp._lost(RuntimeError(raw))) == "Read error [127.0.0.1]:30617: Connection reset by peer"
+    raw = "[../third_party/gloo/gloo/transport/tcp/pair.cc:534] Connection closed by peer [127.0.0.1]:5555"
+    assert str(ddp._lost(RuntimeError(raw))) == "Connection closed by peer [127.0.0.1]:5555"
+    assert str(ddp._lost(RuntimeError("Timed out after 1800 s.\nmore lines"))) == "Timed out after 1800 s"

@@ -471,6 +471,48 @@ def test_ctrl_c_during_turns_checkpoints_every_variant_and_resumes(tmp_path_fact
     assert all([e["step"] for e in v["evaluations"]] == [2, 4, 6] and v["sessions"] == 2 for v in report["variants"])
 
 
+def test_ctrl_c_stops_turns_even_where_sigint_was_ignored():
+    """A background job of a shell script starts with SIGINT ignored; the trainer of a sequential report installs
+    its own handler, so ``kill -INT`` stops it, and the turns must stop the same way (they used to ignore it)."""
+    import os
+    import signal
+    import time
+    from types import SimpleNamespace
+
+    from darenerf_plugin.report.runner import run_in_turns
+    from darenerf_plugin.report.turns import Turns
+
+    turns = Turns(["a", "b"], 5.0)
+    started = set()
+
+    class Runner(VariantRunner):  # a variant that trains nothing: it waits for the stop
+        def __init__(self, name):
+            self.variant = SimpleNamespace(name=name)
+
+        def run(self):
+            started.add(self.variant.name)
+            if self.variant.name == "a":
+                deadline = time.monotonic() + 30
+                while len(started) < 2 and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                os.kill(os.getpid(), signal.SIGINT)
+            deadline = time.monotonic() + 30
+            while not turns.stopping and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert turns.stopping
+            return {"name": self.variant.name}
+
+    done = []
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_in_turns([Runner("a"), Runner("b")], turns, done.append)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # put back as it was
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert sorted(e["name"] for e in done) == ["a", "b"]  # both stopped of their own accord, after the signal
+
+
 def test_turns_rotate_over_the_variants_still_training():
     from darenerf_plugin.report.turns import Aborted, Turns
 

@@ -42,6 +42,21 @@ def test_stale_torch_lock_is_removed_and_the_build_announced(ext_dir, monkeypatc
     assert "darenerf: compiling the CPU kernel, once" in capsys.readouterr().err
 
 
+def test_kernel_warnings_are_one_line_at_the_command_line(ext_dir, monkeypatch):
+    from torch.utils import cpp_extension
+
+    from darenerf_plugin.cli import common
+
+    _, folder = native.build_folder()
+    (folder / "lock").write_text("")
+    monkeypatch.setattr(cpp_extension, "load_inline", lambda **kwargs: "module")
+    with pytest.warns(RuntimeWarning) as caught:
+        native.load()
+    (w,) = caught
+    text = common._format_warning(w.message, w.category, w.filename, w.lineno)
+    assert text == f"warning: removed a stale build lock left by a killed build: {folder / 'lock'}\n"
+
+
 def test_a_build_in_another_process_is_waited_for_only_up_to_the_timeout(ext_dir, monkeypatch):
     _, folder = native.build_folder()
     holder = subprocess.Popen([sys.executable, "-c", (

@@ -48,6 +48,44 @@ def test_a_start_that_fails_in_its_first_step_leaves_no_run(static_scene, tmp_pa
     assert tree(mine) == ["notes.txt"]
 
 
+def test_a_process_lost_while_the_run_starts_leaves_no_run_and_one_line(static_scene, tmp_path, monkeypatch, cli):
+    """Under torchrun a collective of the start-up (the run folder's path sent to the other ranks) fails when a
+    process is killed; before, the command printed gloo's raw message and left a run folder that refused the same
+    command. Simulated here by the failure the broadcast raises."""
+    from darenerf_plugin.engine import distributed as ddp
+
+    out = tmp_path / "run"
+    opened = Trainer._open_run_dir
+
+    def open_then_lose(self):
+        opened(self)
+        assert (out / "config.json").is_file()
+        raise ddp.RankLost("[../third_party/gloo/gloo/transport/tcp/pair.cc:534] Connection closed by peer")
+
+    monkeypatch.setattr(Trainer, "_open_run_dir", open_then_lose)
+    argv = ["tensorf", "--data", static_scene, "--output-dir", out, *MICRO, "--max-steps", "2"]
+    code, _, err = cli(train, "darenerf-train", argv)
+    assert_one_line_error(code, err, "darenerf-train", "rank 0: another process of the run stopped before the "
+                          "first step", "Connection closed by peer", "run the same torchrun command again", status=4)
+    assert not out.exists()
+    monkeypatch.setattr(Trainer, "_open_run_dir", opened)
+
+    # torchrun's SIGTERM to the survivors lands anywhere in the start-up, here while the logs open
+    from darenerf_plugin.engine.logging import RunLogger
+    from darenerf_plugin.errors import Terminated
+
+    def terminated(self, *args):
+        raise Terminated()
+
+    with monkeypatch.context() as m:
+        m.setattr(RunLogger, "components", terminated)
+        code, _, err = cli(train, "darenerf-train", argv)
+    assert code == 143 and "darenerf-train: terminated" in err, err
+    assert not out.exists()
+    code, _, err = cli(train, "darenerf-train", argv)  # the same command
+    assert code == 0, err
+
+
 def test_resume_never_trains_backwards_and_records_the_sessions_settings(static_scene, tmp_path, cli):
     out = tmp_path / "run"
     Trainer(_config(static_scene, out, "--max-steps", "2"), quiet=True).train()
@@ -61,6 +99,33 @@ def test_resume_never_trains_backwards_and_records_the_sessions_settings(static_
     code, _, err = cli(train, "darenerf-train", [*argv, "--max-steps", "3"])
     assert code == 0, err
     assert json.loads((out / "config.json").read_text())["max_steps"] == 3
+
+
+def test_resume_of_a_finished_run_leaves_it_as_it_was(static_scene, tmp_path, cli):
+    out = tmp_path / "run"
+    Trainer(_config(static_scene, out, "--max-steps", "2"), quiet=True).train()
+    ckpts = sorted((out / "checkpoints").iterdir())
+    saved = {p: p.read_bytes() for p in ckpts}
+    metrics = (out / "metrics.jsonl").read_text()
+    argv = ["tensorf", "--data", static_scene, "--output-dir", out, *MICRO, "--resume", "--max-steps", "2"]
+    code, stdout, err = cli(train, "darenerf-train", argv)
+    assert code == 0, err
+    assert "already finished its 2 steps" in stdout
+    assert sorted((out / "checkpoints").iterdir()) == ckpts
+    assert {p: p.read_bytes() for p in ckpts} == saved  # the checkpoint is not rewritten
+    assert (out / "metrics.jsonl").read_text() == metrics  # no second final line
+    assert "the run is finished, nothing to train" in (out / "events.log").read_text()
+
+    # interrupted during its final evaluation (the checkpoint written, the final line not): the resume evaluates
+    lines = metrics.splitlines(keepends=True)
+    assert json.loads(lines[-1])["final"] == 1.0
+    (out / "metrics.jsonl").write_text("".join(lines[:-1]) + '{"step": 2, "wall_sec')  # and a line cut short
+    code, stdout, err = cli(train, "darenerf-train", argv)
+    assert code == 0, err
+    assert "finished 2 steps" in stdout
+    assert {p: p.read_bytes() for p in ckpts} == saved
+    last = json.loads((out / "metrics.jsonl").read_text().splitlines()[-1])
+    assert last["step"] == 2 and last["final"] == 1.0 and last["test_psnr"] == json.loads(lines[-1])["test_psnr"]
 
 
 def test_a_run_whose_dataset_moved_is_read_with_data(static_scene, tmp_path, cli):
