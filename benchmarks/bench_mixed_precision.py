@@ -19,21 +19,9 @@ from pathlib import Path
 import numpy as np
 
 import benchlib
+from darenerf_plugin.utils.cpu import bf16_instructions
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def cpu_bf16_flags() -> list[str]:
-    """The CPU's bf16-related instruction sets (empty: none, bf16 is emulated)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return []
-    flags: set[str] = set()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            flags.update(f for f in line.split(":", 1)[1].split() if "bf16" in f or f.startswith("amx"))
-    return sorted(flags)
 
 
 def run_method(method: str, args: argparse.Namespace, tmp: Path) -> dict:
@@ -60,7 +48,7 @@ def main() -> None:
     args = ap.parse_args()
     device = benchlib.setup(args)
     info = benchlib.machine_info(device, args.threads)
-    info["cpu_bf16_instructions"] = cpu_bf16_flags()
+    info["cpu_bf16_instructions"] = list(bf16_instructions())
     rows = benchlib.per_method(args, run_method, "bench_mixed_precision_")
     print(f"\n{args.steps} steps per trainer, blocks of {args.block}, {args.threads} threads, {device} "
           f"({info['cpu']}; bf16 instructions: {', '.join(info['cpu_bf16_instructions']) or 'none'}); "

@@ -12,11 +12,20 @@ than the first upsampling, so the configuration is exactly that one) in a subpro
 clock from the run's metrics.jsonl (evaluation excluded; we set no evaluation). rays/s = rays of the steps after
 the first logged one / their training seconds, so start-up (JIT build, data loading) is not counted.
 
+Those upstream figures are *recorded*: measured on 2026-12-13 on this 2-core machine, whose speed varies from day
+to day. ``--upstream-dir DIR`` (TensoRF/ and HexPlane/ checkouts in DIR, fetched by the user; ``--upstream-python``
+an interpreter with their dependencies) runs their code beside ours in this same command instead: for each case,
+ours and theirs for ``--short`` and then for ``--steps`` iterations, alternating, and each side's rays/s from the
+difference of its two processes' wall clocks (``upstream_runs.py``), so both are timed alike over the same
+iterations and the same stretch of machine time.
+
 Usage::
 
     python benchmarks/bench_upstream_training.py --threads 2 --json bench_upstream_training.json
     python benchmarks/bench_upstream_training.py --cases hexplane:1024 --steps 200
     python benchmarks/bench_upstream_training.py --cases tensorf:4096:0 tensorf:4096   # one pass vs automatic
+    python benchmarks/bench_upstream_training.py --upstream-dir ../upstream \\
+        --upstream-python ../upstream/venv/bin/python
 """
 
 from __future__ import annotations
@@ -26,8 +35,10 @@ import json
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
+import upstream_runs
 from benchlib import machine_info, markdown_table
 
 import torch
@@ -36,7 +47,8 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 DATA = {"tensorf": SHARED / "blender_static" / "toys", "hexplane": SHARED / "dnerf" / "twister"}
 FALLBACK = {"hexplane": REPO / "scenes" / "twister"}
-# upstream rays/s on this machine (10 minutes of the official code)
+# upstream rays/s on this machine, recorded on 2026-12-13 (10 minutes of the official code)
+RECORDED = "recorded 2026-12-13, this machine"
 UPSTREAM_ITERS = {("tensorf", 4096): 261, ("tensorf", 1024): 1482, ("hexplane", 4096): 294, ("hexplane", 1024): 1893}
 UPSTREAM = {k: n * k[1] / 600 for k, n in UPSTREAM_ITERS.items()}
 
@@ -76,6 +88,42 @@ def run_case(method: str, batch: int, steps: int, threads: int, log_every: int, 
             "speedup": ours / up if up else None, "samples_per_ray": last.get("samples_per_ray")}
 
 
+def ours_timed(method: str, batch: int, steps: int, threads: int, device: str, chunk: int | None) -> float:
+    """Wall seconds of one whole ``darenerf-train`` process (the side-by-side mode times both codes so)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "darenerf_plugin.cli.train", method, "--data", str(data_for(method)),
+               "--preset", "paper", "--max-steps", str(steps), "--threads", str(threads), "--device", device,
+               "--datamanager.batch-size", str(batch), "--eval-every", str(10 * steps), "--eval-images", "1",
+               "--checkpoint-every", str(10 * steps), "--output-dir", str(Path(tmp) / "run")]
+        if chunk is not None:
+            cmd += ["--train-chunk", str(chunk)]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        seconds = time.perf_counter() - t0
+        if proc.returncode != 0:
+            tail = "\n".join(proc.stderr.strip().splitlines()[-5:])
+            raise SystemExit(f"darenerf-train failed ({' '.join(cmd)}):\n{tail}")
+        return seconds
+
+
+def side_by_side(method: str, batch: int, short: int, long: int, args: argparse.Namespace, chunk: int | None,
+                 theirs: upstream_runs.UpstreamCode) -> dict:
+    """Ours and theirs, each for ``short`` then ``long`` iterations, alternating; rays/s from the differences."""
+    ours, up = {}, {}
+    # one untimed step of ours first: a fresh install builds its native kernels on the first run (cached after)
+    ours_timed(method, batch, 1, args.threads, args.device, chunk)
+    for n in (short, long):
+        ours[n] = ours_timed(method, batch, n, args.threads, args.device, chunk)
+        up[n] = theirs.seconds(method, data_for(method), batch, n)
+    ours_rate = batch * (long - short) / (ours[long] - ours[short])
+    their_rate = batch * (long - short) / (up[long] - up[short])
+    return {"method": method, "batch": batch, "train_chunk": chunk, "steps": long, "timed_steps": long - short,
+            "ours_process_seconds": [ours[short], ours[long]], "upstream_process_seconds": [up[short], up[long]],
+            "rays_per_s": ours_rate, "upstream_rays_per_s": their_rate, "speedup": ours_rate / their_rate,
+            "upstream": "measured in this command", "upstream_commit": theirs.commit(method),
+            "torchvision_standin": theirs.standin, "samples_per_ray": None}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", nargs="+", default=["tensorf:4096", "tensorf:1024", "hexplane:4096", "hexplane:1024"],
@@ -88,24 +136,42 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"])
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--upstream-dir", type=Path, default=None,
+                    help="folder holding TensoRF/ and HexPlane/ checkouts of the official codes: run them beside "
+                         "ours in this command (else their recorded figures are shown, labelled so)")
+    ap.add_argument("--upstream-python", default=sys.executable,
+                    help="interpreter with the official codes' dependencies (default: this one)")
+    ap.add_argument("--short", type=int, default=None,
+                    help="with --upstream-dir: the shorter of the two runs per side (default: a fifth of --steps)")
     args = ap.parse_args()
+    theirs = (upstream_runs.UpstreamCode(args.upstream_dir, args.upstream_python, args.threads)
+              if args.upstream_dir else None)
     results = []
-    for case in args.cases:
-        method, batch, *rest = case.split(":")
-        chunk = int(rest[0]) if rest else None
-        steps = args.steps or UPSTREAM_ITERS.get((method, int(batch)), 200)
-        r = run_case(method, int(batch), steps, args.threads, log_every=10, device=args.device, chunk=chunk)
-        label = "auto" if chunk is None else chunk
-        print(f"{method} batch {batch} train_chunk {label}: {r['rays_per_s']:.0f} rays/s over {r['timed_steps']} "
-              "steps", flush=True)
-        results.append(r)
-    table = markdown_table(["method", "batch", "--train-chunk", "timed steps", "samples/ray", "ours rays/s", "upstream rays/s",
-                            "ours / upstream"],
+    try:
+        for case in args.cases:
+            method, batch, *rest = case.split(":")
+            chunk = int(rest[0]) if rest else None
+            steps = args.steps or UPSTREAM_ITERS.get((method, int(batch)), 200)
+            if theirs is not None:
+                r = side_by_side(method, int(batch), args.short or max(1, steps // 5), steps, args, chunk, theirs)
+            else:
+                r = run_case(method, int(batch), steps, args.threads, log_every=10, device=args.device, chunk=chunk)
+                r["upstream"] = RECORDED if r["upstream_rays_per_s"] else None
+            label = "auto" if chunk is None else chunk
+            print(f"{method} batch {batch} train_chunk {label}: {r['rays_per_s']:.0f} rays/s over {r['timed_steps']} "
+                  "steps" + (f", upstream {r['upstream_rays_per_s']:.0f} ({r['upstream']})" if r["upstream"] else ""),
+                  flush=True)
+            results.append(r)
+    finally:
+        if theirs is not None:
+            theirs.close()
+    table = markdown_table(["method", "batch", "--train-chunk", "timed steps", "samples/ray", "ours rays/s",
+                            "upstream rays/s", "upstream figure", "ours / upstream"],
                            [[r["method"], r["batch"], "auto" if r["train_chunk"] is None else r["train_chunk"],
-                             r["timed_steps"],
-                             r["samples_per_ray"], f"{r['rays_per_s']:.0f}",
+                             r["timed_steps"], r["samples_per_ray"] or "-", f"{r['rays_per_s']:.0f}",
                              f"{r['upstream_rays_per_s']:.0f}" if r["upstream_rays_per_s"] else "-",
-                             f"{r['speedup']:.2f}x" if r["speedup"] else "-"] for r in results])
+                             r["upstream"] or "-", f"{r['speedup']:.2f}x" if r["speedup"] else "-"]
+                            for r in results])
     print(table)
     if args.json:
         dev = torch.device("cuda" if args.device == "cuda" else "cpu")

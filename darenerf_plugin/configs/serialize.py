@@ -204,12 +204,16 @@ def save_json(cfg: Any, path: Path) -> None:
     atomic_write_text(path, json.dumps(to_dict(cfg), indent=2, sort_keys=False) + "\n")
 
 
-def load_json(tp: type, path: Path) -> Any:
-    """Read a config of type ``tp`` written by :func:`save_json`."""
+def read_json(path: Path) -> Any:
+    """The JSON in a saved config file, undecoded (the errors name the file)."""
     try:
-        raw = json.loads(Path(path).read_text())
+        return json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: no saved config (is this a run folder?)") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid JSON ({exc})") from None
-    return from_dict(tp, raw, where=str(path))
+
+
+def load_json(tp: type, path: Path) -> Any:
+    """Read a config of type ``tp`` written by :func:`save_json`."""
+    return from_dict(tp, read_json(path), where=str(path))

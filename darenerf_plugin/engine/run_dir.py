@@ -145,8 +145,8 @@ def load_run_config(run: Path) -> TrainConfig:
     their defaults; one that lacks a whole part of what identifies the run (its method, scene or model) was damaged
     or edited, and defaults there would describe another run: it is refused, naming the part."""
     path = Path(run) / CONFIG_FILE
-    cfg = serialize.load_json(TrainConfig, path)
-    raw = json.loads(path.read_text())
+    raw = serialize.read_json(path)
+    cfg = serialize.from_dict(TrainConfig, raw, where=str(path))
     for key in IDENTITY:
         if key not in raw:
             raise FileError(path, key, "missing: the run's config is incomplete (damaged or edited by hand)")

@@ -127,7 +127,9 @@ class TrainConfig:
     """Address the viewer binds to (127.0.0.1: this machine only; 0.0.0.0: every interface)."""
     mixed_precision: Literal["auto", "off", "bf16"] = "auto"
     """Autocast of the forward pass: bf16 = bfloat16 autocast (the parameters, gradients and Adam state stay fp32;
-    the DTCWT and the volume compositing run in fp32 inside it); auto = bf16 on CUDA, off on CPU."""
+    the DTCWT and the volume compositing run in fp32 inside it); auto = bf16 on CUDA, fp32 on CPU
+    (components.json says whether this CPU has bf16 instructions: without them bf16 is emulated, several times
+    slower)."""
     max_nonfinite_steps: int = 20
     """Stop after this many consecutive steps with a non-finite loss or gradient (each such step is skipped)."""
     inject_nonfinite_steps: tyro.conf.Suppress[tuple[int, ...]] = ()

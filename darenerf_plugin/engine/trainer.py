@@ -18,10 +18,11 @@ from darenerf_plugin.configs.checks import check_config
 from darenerf_plugin.data.prefetch import BatchPrefetcher
 from darenerf_plugin.engine import checkpoint as ckpt
 from darenerf_plugin.engine import distributed as ddp
+from darenerf_plugin.engine import precision
 from darenerf_plugin.engine.evaluate import evaluate_images, evenly_spaced
 from darenerf_plugin.engine.logging import NullLogger, RunLogger, final_logged
 from darenerf_plugin.engine.optim import build_optimizer, lr_scale, set_lr
-from darenerf_plugin.engine.pipeline import Pipeline
+from darenerf_plugin.engine.pipeline import Component, Pipeline
 from darenerf_plugin.engine.run_dir import CONFIG_FILE, discard_failed_start, prepare_run_dir
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError, RunWarning, TrainingDiverged, UserError
@@ -88,9 +89,11 @@ class Trainer:
         self._events_this_step = False
         self._stop_agreed: list[int] = []  # under torchrun: the signal every rank agreed to stop on
         self.logger: RunLogger | NullLogger = NullLogger()
+        self.bf16, why_precision = precision.resolve(config.mixed_precision, self.device)
         try:
             self._start()
             self.optimizer = build_optimizer(config.optim, self.model.param_groups())
+            self.pipeline.components.append(Component("precision", "bf16" if self.bf16 else "fp32", why_precision))
             if self.dist.is_main:
                 self.logger = RunLogger(self.run_dir, quiet=quiet)
             self.logger.components(self.pipeline.components, config)
@@ -456,8 +459,7 @@ class Trainer:
     def _autocast(self) -> contextlib.AbstractContextManager:
         """The forward pass's mixed precision (``TrainConfig.mixed_precision``): bf16 autocast, parameters and
         optimiser state stay fp32; the DTCWT and the compositing keep fp32 inside (wavelets.transform, the model)."""
-        mode = self.config.mixed_precision
-        if mode == "off" or (mode == "auto" and self.device.type != "cuda"):
+        if not self.bf16:
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
 

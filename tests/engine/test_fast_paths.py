@@ -44,7 +44,7 @@ def _train(scene, tmp_path, name, *extra):
 
 
 def test_bf16_autocast_trains_close_to_fp32(dynamic_scene, tmp_path):
-    fp32, m32 = _train(dynamic_scene, tmp_path, "fp32", "--mixed-precision", "off")  # (auto = bf16 on CUDA)
+    fp32, m32 = _train(dynamic_scene, tmp_path, "fp32", "--mixed-precision", "off")
     bf16, m16 = _train(dynamic_scene, tmp_path, "bf16", "--mixed-precision", "bf16")
     assert all(torch.isfinite(torch.tensor(m["loss"])) for m in m16) and len(m16) == 6
     assert all(m["rays_per_sec"] > 0 for m in m16)
@@ -56,3 +56,40 @@ def test_bf16_autocast_trains_close_to_fp32(dynamic_scene, tmp_path):
     # the same run to bf16 round-off: each step's loss within a few percent
     for x, y in zip(m32, m16):
         assert abs(x["loss"] - y["loss"]) <= 0.05 * x["loss"] + 1e-4, (x["loss"], y["loss"])
+
+
+def test_auto_precision_is_bf16_on_cuda_and_fp32_on_any_cpu(monkeypatch):
+    from darenerf_plugin.engine import precision
+
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    monkeypatch.setattr(precision, "bf16_instructions", lambda: ("avx512_bf16",))
+    assert precision.resolve("auto", cpu) == (False, "auto on CPU: fp32; this CPU computes bf16 (avx512_bf16): "
+                                                     "--mixed-precision bf16 may be faster here (BENCHMARKS.md, "
+                                                     "bf16 autocast)")
+    assert precision.resolve("bf16", cpu)[0]
+    monkeypatch.setattr(precision, "bf16_instructions", lambda: ())
+    on, why = precision.resolve("auto", cpu)
+    assert not on and "no bf16 instructions" in why
+    assert precision.resolve("auto", cuda)[0] and precision.resolve("bf16", cpu)[0]
+    assert not precision.resolve("off", cuda)[0]
+
+
+def test_the_cpus_bf16_instructions_are_read_from_its_flags(monkeypatch, tmp_path):
+    from pathlib import Path
+
+    from darenerf_plugin.utils import cpu
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16 amx_tile amx_bf16\n\n"
+                    "processor\t: 1\nflags\t\t: fpu sse2 avx2 avx512f avx512_bf16 amx_tile amx_bf16\n")
+    real = Path.read_text
+    monkeypatch.setattr(Path, "read_text", lambda self, *a, **k: real(info) if str(self) == "/proc/cpuinfo"
+                        else real(self, *a, **k))
+    cpu.bf16_instructions.cache_clear()
+    try:
+        assert cpu.bf16_instructions() == ("amx_bf16", "amx_tile", "avx512_bf16")
+        info.write_text("flags\t\t: fpu sse2 avx2\n")
+        cpu.bf16_instructions.cache_clear()
+        assert cpu.bf16_instructions() == ()
+    finally:
+        cpu.bf16_instructions.cache_clear()

@@ -44,3 +44,8 @@ def test_method_trains_two_steps(method, kind, static_scene, dynamic_scene, tmp_
     assert comps["background"]["choice"] == "white"
     # the process heap this CPU run trained with, as the heap module reports it
     assert comps["cpu heap"]["choice"] == heap.current() and "--cpu-heap keep" in comps["cpu heap"]["why"]
+    # what --mixed-precision auto resolved to on this CPU, and why
+    from darenerf_plugin.utils.cpu import bf16_instructions
+
+    assert comps["precision"]["choice"] == "fp32" and comps["precision"]["why"].startswith("auto on CPU: fp32")
+    assert ("this CPU computes bf16" in comps["precision"]["why"]) == bool(bf16_instructions())
