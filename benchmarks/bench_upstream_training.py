@@ -15,9 +15,10 @@ the first logged one / their training seconds, so start-up (JIT build, data load
 Those upstream figures are *recorded*: measured on 2026-12-13 on this 2-core machine, whose speed varies from day
 to day. ``--upstream-dir DIR`` (TensoRF/ and HexPlane/ checkouts in DIR, fetched by the user; ``--upstream-python``
 an interpreter with their dependencies) runs their code beside ours in this same command instead: for each case,
-ours and theirs for ``--short`` and then for ``--steps`` iterations, alternating, and each side's rays/s from the
-difference of its two processes' wall clocks (``upstream_runs.py``), so both are timed alike over the same
-iterations and the same stretch of machine time.
+ours and theirs for ``--short`` iterations, then ``--long-runs`` times for ``--steps`` in mirrored order (ours,
+theirs, theirs, ours), and each side's rays/s from the difference of its mean long and its short process's wall
+clocks (``upstream_runs.py``), so both are timed alike over the same iterations, and a machine whose speed drifts
+slows both alike.
 
 Usage::
 
@@ -108,20 +109,25 @@ def ours_timed(method: str, batch: int, steps: int, threads: int, device: str, c
 
 def side_by_side(method: str, batch: int, short: int, long: int, args: argparse.Namespace, chunk: int | None,
                  theirs: upstream_runs.UpstreamCode) -> dict:
-    """Ours and theirs, each for ``short`` then ``long`` iterations, alternating; rays/s from the differences."""
-    ours, up = {}, {}
+    """Ours and theirs for ``short`` iterations, then ``args.long_runs`` times for ``long`` in mirrored order (ours,
+    theirs, theirs, ours, ...: a machine whose speed drifts over the half hour slows both alike); rays/s from the
+    difference of the mean long and the short process seconds."""
     # one untimed step of ours first: a fresh install builds its native kernels on the first run (cached after)
     ours_timed(method, batch, 1, args.threads, args.device, chunk)
-    for n in (short, long):
-        ours[n] = ours_timed(method, batch, n, args.threads, args.device, chunk)
-        up[n] = theirs.seconds(method, data_for(method), batch, n)
-    ours_rate = batch * (long - short) / (ours[long] - ours[short])
-    their_rate = batch * (long - short) / (up[long] - up[short])
+    run = {"ours": lambda n: ours_timed(method, batch, n, args.threads, args.device, chunk),
+           "theirs": lambda n: theirs.seconds(method, data_for(method), batch, n)}
+    short_s = {side: run[side](short) for side in ("ours", "theirs")}
+    long_s: dict[str, list[float]] = {"ours": [], "theirs": []}
+    for i in range(args.long_runs):
+        for side in (("ours", "theirs") if i % 2 == 0 else ("theirs", "ours")):
+            long_s[side].append(run[side](long))
+    rate = {side: batch * (long - short) / (sum(long_s[side]) / len(long_s[side]) - short_s[side]) for side in run}
     return {"method": method, "batch": batch, "train_chunk": chunk, "steps": long, "timed_steps": long - short,
-            "ours_process_seconds": [ours[short], ours[long]], "upstream_process_seconds": [up[short], up[long]],
-            "rays_per_s": ours_rate, "upstream_rays_per_s": their_rate, "speedup": ours_rate / their_rate,
-            "upstream": "measured in this command", "upstream_commit": theirs.commit(method),
-            "torchvision_standin": theirs.standin, "samples_per_ray": None}
+            "ours_process_seconds": {"short": short_s["ours"], "long": long_s["ours"]},
+            "upstream_process_seconds": {"short": short_s["theirs"], "long": long_s["theirs"]},
+            "rays_per_s": rate["ours"], "upstream_rays_per_s": rate["theirs"],
+            "speedup": rate["ours"] / rate["theirs"], "upstream": "measured in this command",
+            "upstream_commit": theirs.commit(method), "torchvision_standin": theirs.standin, "samples_per_ray": None}
 
 
 def main() -> None:
@@ -143,6 +149,8 @@ def main() -> None:
                     help="interpreter with the official codes' dependencies (default: this one)")
     ap.add_argument("--short", type=int, default=None,
                     help="with --upstream-dir: the shorter of the two runs per side (default: a fifth of --steps)")
+    ap.add_argument("--long-runs", type=int, default=2,
+                    help="with --upstream-dir: runs of the full length per side, in mirrored order (1: one each)")
     args = ap.parse_args()
     theirs = (upstream_runs.UpstreamCode(args.upstream_dir, args.upstream_python, args.threads)
               if args.upstream_dir else None)

@@ -118,6 +118,10 @@ class PlaneFieldState:
     """Stacked row tables of the plane pairs, kept while no gradient is computed (a render samples the same planes
     in every chunk, and the early-stop march in every segment). Never filled under autograd: a table
     in the graph of one pass cannot be shared by the next pass's backward."""
+    pass_tables: dict[tuple[str, tuple[int, ...]], PairTable] = dataclasses.field(default_factory=dict)
+    """The same tables as leaves shared by the training passes of one step (:meth:`PlaneField.detach_state`): each
+    pass's gradient accumulates in the table, and goes back through the stacking once, at the end of the step,
+    instead of the planes being stacked and their gradient split again in every pass."""
 
 
 @builds(PlaneFieldConfig)
@@ -189,7 +193,15 @@ class PlaneField(Field):
                 pairs.extend(zip(tensors, out[g]))
             return out
 
-        return PlaneFieldState(leaves(state.planes), leaves(state.partners)), pairs
+        shared = PlaneFieldState(leaves(state.planes), leaves(state.partners))
+        for g in GROUPS:
+            for idx in pair_batches(state.planes[g]):
+                # stacked from the planes in the step's graph; the passes sample the leaf
+                table = pair_table([state.planes[g][i] for i in idx], [state.partners[g][i] for i in idx])
+                leaf = table.table.detach().requires_grad_(table.table.requires_grad)
+                shared.pass_tables[(g, tuple(idx))] = dataclasses.replace(table, table=leaf)
+                pairs.append((table.table, leaf))
+        return shared, pairs
 
     def _fused(self, state: PlaneFieldState, group: str, x: Tensor, t: Tensor | None) -> list[Tensor]:
         """f_k = P_k(u_k) * Q_k(v_k, t) for k = 1..3, each (P, R_k)."""
@@ -197,9 +209,9 @@ class PlaneField(Field):
         tcol = t if (self.dynamic and t is not None) else x.new_zeros(x.shape[0], 1)
         points = torch.cat([x, tcol], dim=-1)
         partner_axes = [(3, v) for v in PARTNER_AXES]
-        cache = None if torch.is_grad_enabled() else state.tables
+        grad = torch.is_grad_enabled()
         return _sample_pairs(state.planes[group], state.partners[group], points, list(PLANE_AXES), partner_axes,
-                             cache, group)
+                             None if grad else state.tables, group, state.pass_tables if grad else None)
 
     def time_knots(self) -> int:
         # the ZT / YT / XT planes are sampled with align_corners=True: node i of T sits at t = -1 + 2 i / (T - 1)
@@ -288,8 +300,10 @@ class PlaneField(Field):
         for g in GROUPS:
             for k, v in enumerate(PARTNER_AXES):
                 tx = torch.linspace(-1, 1, time_reso) if self.dynamic else torch.zeros(1)
-                (new_2d if self.dynamic else new_lines).append(resample_plane(state.partners[g][k], tx, axes(reso[v], v)))
-                (win_2d if self.dynamic else win_lines).append((((-1.0, 1.0) if self.dynamic else (0.0, 0.0)), (lo[v], hi[v])))
+                new = resample_plane(state.partners[g][k], tx, axes(reso[v], v))
+                (new_2d if self.dynamic else new_lines).append(new)
+                time_window = (-1.0, 1.0) if self.dynamic else (0.0, 0.0)
+                (win_2d if self.dynamic else win_lines).append((time_window, (lo[v], hi[v])))
         self.planes.set_planes(new_2d, win_2d)
         if self.lines is not None:
             self.lines.set_planes(new_lines, win_lines)
@@ -301,20 +315,26 @@ class PlaneField(Field):
         return self.planes.stats()
 
 
-def _sample_pairs(planes: list[Tensor], partners: list[Tensor], points: Tensor, axes_p: list[tuple[int, int]],
-                  axes_q: list[tuple[int, int]], cache: dict | None = None, group: str = "") -> list[Tensor]:
-    """f_k = P_k * Q_k for each pair, batching pairs with equal channel counts into one fused call. ``cache``: where
-    to keep each batch's stacked table (under ``(group, pair indices)``) for the next call; None: build it per
-    call."""
-    out: list[Tensor | None] = [None] * len(planes)
+def pair_batches(planes: list[Tensor]) -> list[list[int]]:
+    """The pairs sampled together, by index: those whose planes have equal channel counts."""
     by_c: dict[int, list[int]] = {}
     for i, p in enumerate(planes):
         by_c.setdefault(p.shape[1], []).append(i)
-    for idx in by_c.values():
+    return list(by_c.values())
+
+
+def _sample_pairs(planes: list[Tensor], partners: list[Tensor], points: Tensor, axes_p: list[tuple[int, int]],
+                  axes_q: list[tuple[int, int]], cache: dict | None = None, group: str = "",
+                  given: dict | None = None) -> list[Tensor]:
+    """f_k = P_k * Q_k for each pair, batching pairs with equal channel counts into one fused call. ``cache``: where
+    to keep each batch's stacked table (under ``(group, pair indices)``) for the next call; None: build it per
+    call. ``given``: tables already stacked (under the same keys), used as they are."""
+    out: list[Tensor | None] = [None] * len(planes)
+    for idx in pair_batches(planes):
         # unbind, not res[j]: indexing K times would make autograd zero-fill and add K full-size gradients
         pa, pb = [planes[i] for i in idx], [partners[i] for i in idx]
-        table = None
-        if cache is not None:
+        table = given.get((group, tuple(idx))) if given is not None else None
+        if table is None and cache is not None:
             table = cache.get((group, tuple(idx)))
             if table is None:
                 table = cache[(group, tuple(idx))] = pair_table(pa, pb)

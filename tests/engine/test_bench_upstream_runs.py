@@ -84,21 +84,31 @@ def test_the_hexplane_launcher_runs_dataclass_instance_defaults(load_benchmark, 
 
 def test_side_by_side_rates_come_from_the_difference_of_two_runs(load_benchmark, monkeypatch):
     bench = load_benchmark("bench_upstream_training")
-    ours = {1: 30.0, 50: 40.0, 250: 140.0}  # seconds of a whole process per iteration count (1: the warm-up)
+    order = []
+    ours = {1: [30.0], 50: [40.0], 250: [130.0, 150.0]}  # process seconds per iteration count (1: the warm-up)
+    theirs = {50: [100.0], 250: [850.0, 950.0]}
 
     class Theirs:
+        standin = True
+
         def seconds(self, method, data, batch, iters):
-            return {50: 100.0, 250: 900.0}[iters]
+            order.append(("theirs", iters))
+            return theirs[iters].pop(0)
 
         def commit(self, method):
             return "abc"
 
-        standin = True
+    def ours_timed(method, batch, steps, *a):
+        order.append(("ours", steps))
+        return ours[steps].pop(0)
 
-    monkeypatch.setattr(bench, "ours_timed", lambda method, batch, steps, *a: ours[steps])
-    args = argparse.Namespace(threads=2, device="cpu")
+    monkeypatch.setattr(bench, "ours_timed", ours_timed)
+    args = argparse.Namespace(threads=2, device="cpu", long_runs=2)
     r = bench.side_by_side("tensorf", 4096, 50, 250, args, None, Theirs())
-    assert r["rays_per_s"] == pytest.approx(4096 * 200 / 100.0)
-    assert r["upstream_rays_per_s"] == pytest.approx(4096 * 200 / 800.0)
+    # the long runs in mirrored order, so that a drifting machine speed hits both sides alike
+    assert order == [("ours", 1), ("ours", 50), ("theirs", 50), ("ours", 250), ("theirs", 250), ("theirs", 250),
+                     ("ours", 250)]
+    assert r["rays_per_s"] == pytest.approx(4096 * 200 / (140.0 - 40.0))
+    assert r["upstream_rays_per_s"] == pytest.approx(4096 * 200 / (900.0 - 100.0))
     assert r["speedup"] == pytest.approx(8.0) and r["timed_steps"] == 200
     assert r["upstream"] == "measured in this command" and r["upstream_commit"] == "abc"

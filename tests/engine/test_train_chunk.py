@@ -14,7 +14,11 @@ from tests.engine.test_train_smoke import micro
                                                 ("darenerf", "dynamic", False)])
 def test_chunked_step_has_the_same_gradient(method, kind, shared, static_scene, dynamic_scene, tmp_path,
                                             monkeypatch):
-    """shared: the passes share one decoded state (Model.prepare_passes); else each pass decodes its own."""
+    """shared: the passes share one decoded state (Model.prepare_passes), and one stacked pair table per group whose
+    gradient goes back once; else each pass decodes and stacks its own."""
+    from darenerf_plugin.fields import plane_field
+    from darenerf_plugin.kernels import plane_sampling
+
     scene = dynamic_scene if kind == "dynamic" else static_scene
     cfg = micro(build_config(method, ["--data", str(scene)]), tmp_path / "run")
     cfg.datamanager.batch_size = 96
@@ -22,6 +26,9 @@ def test_chunked_step_has_the_same_gradient(method, kind, shared, static_scene, 
     decodes = []
     prepare = trainer.model.field.prepare
     monkeypatch.setattr(trainer.model.field, "prepare", lambda: decodes.append(1) or prepare())
+    stacked = []
+    for module in (plane_field, plane_sampling):
+        monkeypatch.setattr(module, "pair_table", lambda *a, f=module.pair_table: stacked.append(1) or f(*a))
     if not shared:
         monkeypatch.setattr(trainer.model, "prepare_passes", lambda: None)
     trainer.model.before_step(0)
@@ -33,9 +40,12 @@ def test_chunked_step_has_the_same_gradient(method, kind, shared, static_scene, 
         # the same per-ray jitter in both runs (drawn pass by pass from the same generator state)
         trainer.model._jitter_gen.manual_seed(123)
         decodes.clear()
+        stacked.clear()
         losses, samples, ok = trainer._forward_backward(batch, 1.0)
         assert ok
         assert len(decodes) == (1 if chunk == 0 or shared else 3)
+        # a table per group (density, appearance) per pass, or once for all the passes
+        assert len(stacked) == (2 if chunk == 0 or shared else 6)
         grads.append({n: p.grad.clone() for n, p in trainer.model.named_parameters() if p.grad is not None})
         scalars.append(({k: float(v) for k, v in losses.items()}, samples))
     whole, chunked = grads
