@@ -16,7 +16,6 @@ are the median step of each and the median of the per-round ratios.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shutil
 import statistics
@@ -25,15 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-
-def _trainer(run: Path, work: Path, threads: int) -> Any:
-    from darenerf_plugin.engine.run_dir import load_run_config
-    from darenerf_plugin.engine.trainer import Trainer
-
-    copy = work / run.name
-    shutil.copytree(run, copy, ignore=shutil.ignore_patterns("tensorboard", "train.lock", "*.mp4", "renders"))
-    cfg = dataclasses.replace(load_run_config(copy), output_dir=copy, resume=True, threads=threads)
-    return Trainer(cfg, quiet=True)
+import benchlib
 
 
 def _step(trainer: Any) -> float:
@@ -57,8 +48,8 @@ def measure(run: Path, dense: Path | None, rounds: int, warmup: int, threads: in
                 "reference": (masks.straight_through_mask_reference, False)}
     times: dict[str, list[float]] = {k: [] for k in (*variants, *(["darenerf"] if dense else []))}
     try:
-        masked = _trainer(run, work / "s", threads)
-        plain = _trainer(dense, work / "d", threads) if dense is not None else None
+        masked = benchlib.resumed_trainer(run, work / "s", threads)
+        plain = benchlib.resumed_trainer(dense, work / "d", threads) if dense is not None else None
         for r in range(warmup + rounds):
             for name, (fn, compiled) in variants.items():
                 dare.straight_through_mask = fn

@@ -15,7 +15,6 @@ passes per step and the tables stacked per step in each way.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import shutil
 import statistics
 import tempfile
@@ -49,8 +48,6 @@ def shared(field: Any) -> None:
 def compare(run: Path, rounds: int, warmup: int, threads: int) -> dict[str, Any]:
     import torch
 
-    from darenerf_plugin.engine.run_dir import load_run_config
-    from darenerf_plugin.engine.trainer import Trainer
     from darenerf_plugin.fields import plane_field
     from darenerf_plugin.kernels import plane_sampling
 
@@ -60,10 +57,7 @@ def compare(run: Path, rounds: int, warmup: int, threads: int) -> dict[str, Any]
     real = (plane_field.pair_table, plane_sampling.pair_table)
     trainer = None
     try:
-        copy = work / run.name
-        shutil.copytree(run, copy, ignore=shutil.ignore_patterns("tensorboard", "train.lock", "*.mp4", "renders"))
-        cfg = dataclasses.replace(load_run_config(copy), output_dir=copy, resume=True, threads=threads)
-        trainer = Trainer(cfg, quiet=True)
+        trainer = benchlib.resumed_trainer(run, work / run.name, threads)
         field = trainer.model.field
         # count the stacked tables: in the field (shared per step) and in the sampler (per call when none is given)
         def counted(f: Any) -> Any:

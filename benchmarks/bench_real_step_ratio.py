@@ -114,24 +114,18 @@ def resumed_rounds(runs: list[Path], rounds: int, warmup: int, threads: int, pro
     """Steps of ``runs`` resumed where they ended, alternating, in this process (see the module docstring); with
     ``profile`` > 0, then that many more steps of each under torch.profiler, whose ops by self CPU time per step
     (ms) go to the result's ``profile``."""
-    import dataclasses
     import shutil
     import statistics
 
     import torch
 
-    from darenerf_plugin.engine.run_dir import load_run_config
-    from darenerf_plugin.engine.trainer import Trainer
 
     torch.set_num_threads(threads)
     work = Path(tempfile.mkdtemp(prefix="resumed_step_ratio_"))
     trainers = []
     try:
         for i, run in enumerate(runs):
-            copy = work / f"{i}-{run.name}"
-            shutil.copytree(run, copy, ignore=shutil.ignore_patterns("tensorboard", "train.lock", "*.mp4", "renders"))
-            cfg = dataclasses.replace(load_run_config(copy), output_dir=copy, resume=True, threads=threads)
-            trainers.append(Trainer(cfg, quiet=True))
+            trainers.append(benchlib.resumed_trainer(run, work / f"{i}-{run.name}", threads))
         start_steps = [t.step for t in trainers]
         times: list[list[float]] = [[] for _ in trainers]
         for r in range(warmup + rounds):

@@ -63,16 +63,22 @@ def data_for(method: str) -> Path:
     return path
 
 
+def train_command(method: str, batch: int, steps: int, threads: int, device: str, chunk: int | None,
+                  out: Path) -> list[str]:
+    """Our ``darenerf-train`` at the upstream configuration: the paper preset at ``batch``, no evaluation or
+    checkpoint before the end; ``chunk`` None keeps the default (automatic passes)."""
+    cmd = [sys.executable, "-m", "darenerf_plugin.cli.train", method, "--data", str(data_for(method)),
+           "--preset", "paper", "--max-steps", str(steps), "--threads", str(threads), "--device", device,
+           "--datamanager.batch-size", str(batch), "--eval-every", str(10 * steps),
+           "--checkpoint-every", str(10 * steps), "--output-dir", str(out)]
+    return cmd + (["--train-chunk", str(chunk)] if chunk is not None else [])
+
+
 def run_case(method: str, batch: int, steps: int, threads: int, log_every: int, device: str,
              chunk: int | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "darenerf_plugin.cli.train", method, "--data", str(data_for(method)),
-               "--preset", "paper", "--max-steps", str(steps), "--threads", str(threads), "--device", device,
-               "--datamanager.batch-size", str(batch), "--log-every", str(log_every),
-               "--eval-every", str(10 * steps), "--checkpoint-every", str(10 * steps), "--output-dir", str(run)]
-        if chunk is not None:  # else the default (automatic passes)
-            cmd += ["--train-chunk", str(chunk)]
+        cmd = train_command(method, batch, steps, threads, device, chunk, run) + ["--log-every", str(log_every)]
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
         rows = [r for r in rows if "wall_seconds" in r and "loss" in r]
@@ -92,12 +98,7 @@ def run_case(method: str, batch: int, steps: int, threads: int, log_every: int, 
 def ours_timed(method: str, batch: int, steps: int, threads: int, device: str, chunk: int | None) -> float:
     """Wall seconds of one whole ``darenerf-train`` process (the side-by-side mode times both codes so)."""
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "darenerf_plugin.cli.train", method, "--data", str(data_for(method)),
-               "--preset", "paper", "--max-steps", str(steps), "--threads", str(threads), "--device", device,
-               "--datamanager.batch-size", str(batch), "--eval-every", str(10 * steps), "--eval-images", "1",
-               "--checkpoint-every", str(10 * steps), "--output-dir", str(Path(tmp) / "run")]
-        if chunk is not None:
-            cmd += ["--train-chunk", str(chunk)]
+        cmd = train_command(method, batch, steps, threads, device, chunk, Path(tmp) / "run") + ["--eval-images", "1"]
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         seconds = time.perf_counter() - t0

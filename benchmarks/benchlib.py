@@ -214,6 +214,20 @@ def quick_trainer(method: str, args: argparse.Namespace, out: Path, extra: Seque
     return Trainer(cfg, quiet=True)
 
 
+def resumed_trainer(run: Path, copy: Path, threads: int) -> Any:
+    """A trainer resumed from a copy of the finished ``run`` at ``copy`` (the run itself is not touched), where it
+    ended, on ``threads`` threads."""
+    import dataclasses
+    import shutil
+
+    from darenerf_plugin.engine.run_dir import load_run_config
+    from darenerf_plugin.engine.trainer import Trainer
+
+    shutil.copytree(run, copy, ignore=shutil.ignore_patterns("tensorboard", "train.lock", "*.mp4", "renders"))
+    cfg = dataclasses.replace(load_run_config(copy), output_dir=copy, resume=True, threads=threads)
+    return Trainer(cfg, quiet=True)
+
+
 def step_in_blocks(trainers: dict[str, Any], steps: int, block: int, device: torch.device,
                    timed_after: int = -1) -> tuple[dict[str, list[float]], dict[str, list[dict[str, float]]]]:
     """Step the trainers in alternate blocks of ``block`` steps (A, B, A, B ...) so that load from other processes

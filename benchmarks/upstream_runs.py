@@ -24,11 +24,9 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 CHECKOUTS = {"tensorf": "TensoRF", "hexplane": "HexPlane"}
 
