@@ -119,7 +119,6 @@ def resumed_rounds(runs: list[Path], rounds: int, warmup: int, threads: int, pro
 
     import torch
 
-
     torch.set_num_threads(threads)
     work = Path(tempfile.mkdtemp(prefix="resumed_step_ratio_"))
     trainers = []

@@ -140,10 +140,11 @@ def place_rig(n: int, arc_degrees: float, radius: float) -> list[bpy.types.Objec
 
 def depth_range(scene: bpy.types.Scene, cam: bpy.types.Object, width: int, height: int) -> list[float]:
     """Visible z-depths over a 32 x 24 pixel grid and frames 0, middle, last: the 0.1 / 99.9 percentiles."""
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    mw = cam.matrix_world
+    bpy.context.view_layer.update()  # a camera added by script has its matrix_world only after an update
+    mw = cam.matrix_world.copy()
+    rot = mw.to_3x3()
     fx = cam.data.lens / cam.data.sensor_width * width
-    forward = -(mw.to_3x3() @ Vector((0, 0, 1)))
+    forward = -(rot @ Vector((0, 0, 1)))
     depths = []
     for f in (scene.frame_start, (scene.frame_start + scene.frame_end) // 2, scene.frame_end):
         scene.frame_set(f)
@@ -152,7 +153,7 @@ def depth_range(scene: bpy.types.Scene, cam: bpy.types.Object, width: int, heigh
             for i in range(32):
                 u = (i + 0.5) / 32 * width - width / 2
                 v = (j + 0.5) / 24 * height - height / 2
-                d = (mw.to_3x3() @ Vector((u / fx, -v / fx, -1.0))).normalized()
+                d = (rot @ Vector((u / fx, -v / fx, -1.0))).normalized()
                 hit, loc, *_ = scene.ray_cast(depsgraph, mw.translation, d)
                 if hit:
                     depths.append((loc - mw.translation).dot(forward))
