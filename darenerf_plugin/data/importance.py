@@ -364,6 +364,12 @@ class HierarchicalSamplerConfig(PixelSamplerConfig):
     """IST floor alpha, in [0, 1] colour units (DaReNeRF's stage-3 "gamma" 0.2; DyNeRF / HexPlane 0.1)."""
     ist_shift: int = 25
     """IST compares each frame with the frames up to this many steps away (DyNeRF, HexPlane, K-Planes: 25)."""
+    ist_warmup: float = 0.0
+    """Fraction of max_steps drawn by the IST weights before the ISG stages, which then share the remaining steps
+    in their stage fractions; 0 = DyNeRF's order (ISG first). Meant to let the coarse grids settle the static
+    geometry before ISG concentrates the draws on the moving pixels: 0.2 learned a wide 6-camera rig that the
+    shipped stages did not, and trapped DaReNeRF on a 16-camera one (BENCHMARKS.md, "The sparse-rig trap over
+    samplers and seeds")."""
     weight_block: int = 1
     """Store one weight per block x block pixels (the block's sum) and draw uniformly inside the chosen block;
     1 = per-pixel weights. K-Planes' recipe amounts to 2 at the 2x training resolution."""
@@ -401,6 +407,8 @@ class HierarchicalSampler(PixelSampler):
                 raise ConfigError(f"--datamanager.sampler.{name.replace('_', '-')} must be > 0")
         if not 0 <= c.ist_alpha <= 1:
             raise ConfigError(f"--datamanager.sampler.ist-alpha must be in [0, 1], got {c.ist_alpha}")
+        if not 0 <= c.ist_warmup < 1:
+            raise ConfigError(f"--datamanager.sampler.ist-warmup must be in [0, 1), got {c.ist_warmup}")
         if not 0 <= c.uniform_fraction <= 1:
             raise ConfigError(f"--datamanager.sampler.uniform-fraction must be in [0, 1], got {c.uniform_fraction}")
         for name in ("ist_shift", "keyframe_every", "weight_block", "chunk_megabytes"):
@@ -414,7 +422,8 @@ class HierarchicalSampler(PixelSampler):
         self.hw = source.hw
         self.frames = source.frames_per_camera
         m, f = context.max_steps, c.stage_fractions
-        self.boundaries = (int(round(f[0] * m)), int(round((f[0] + f[1]) * m)))
+        self.warmup_end = w = int(round(c.ist_warmup * m))
+        self.boundaries = (w + int(round(f[0] * (m - w))), w + int(round((f[0] + f[1]) * (m - w))))
         self.stages: list[tuple[WeightTable, np.ndarray | None] | None] = [None, None, None]
         self._frame_cdf: list[np.ndarray | None] = [None, None, None]
         self._allowed: list[Tensor | None] = [None, None, None]
@@ -432,7 +441,7 @@ class HierarchicalSampler(PixelSampler):
         c = self.config
         budget, b, cams = c.chunk_megabytes << 20, c.weight_block, self.source.cameras
         b0, b1 = self.boundaries
-        lengths = (b0, b1 - b0, self.context.max_steps - b1)
+        lengths = (b0 - self.warmup_end, b1 - b0, self.context.max_steps - b1)
         key = np.zeros(self.frames, bool)
         key[:: c.keyframe_every] = True
         specs = [("isg", {"gamma": c.isg_gamma_stage1}, np.tile(key, len(cams))),
@@ -458,7 +467,9 @@ class HierarchicalSampler(PixelSampler):
         self._prepared = True
 
     def stage(self, step: int) -> int:
-        """0, 1 or 2: the stage of a training step."""
+        """0, 1 or 2: the stage of a training step (2, IST, during the warm-up too)."""
+        if step < self.warmup_end:
+            return 2
         return 0 if step < self.boundaries[0] else (1 if step < self.boundaries[1] else 2)
 
     def sample(self, n: int, step: int, generator: torch.Generator) -> Tensor:
@@ -520,9 +531,11 @@ class HierarchicalSampler(PixelSampler):
         c = self.config
         b0, b1 = self.boundaries
         m = self.context.max_steps
-        stages = [(f"ISG gamma {c.isg_gamma_stage1} on keyframes (every {c.keyframe_every})", 0, b0),
+        w = self.warmup_end
+        ist = f"IST alpha {c.ist_alpha} (+-{c.ist_shift} frames)"
+        stages = [(ist, 0, w), (f"ISG gamma {c.isg_gamma_stage1} on keyframes (every {c.keyframe_every})", w, b0),
                   (f"ISG gamma {c.isg_gamma_stage2}", b0, b1),
-                  (f"IST alpha {c.ist_alpha} (+-{c.ist_shift} frames)", b1, m)]
+                  (ist, b1, m)]
         # a stage that a short run never reaches is left out, rather than said as "steps 5-4"
         used = ", ".join(f"{name} steps {a}-{b - 1}" for name, a, b in stages if b > a)
         return (f"hierarchical: {used}; weights per {c.weight_block}x{c.weight_block} block"

@@ -45,3 +45,30 @@ def composite(
         color = color + (1.0 - acc)[:, None] * background
     depth = (weights * z).sum(dim=-1)
     return color, acc, depth
+
+
+def distortion_loss(
+    weights: Float[Tensor, "r s"],
+    z: Float[Tensor, "r s"],
+    deltas: Float[Tensor, "r s"],
+    t_min: Float[Tensor, " r"],
+    t_max: Float[Tensor, " r"],
+) -> Float[Tensor, " r"]:
+    """mip-NeRF 360's distortion loss per ray (Barron et al. 2022, eq. 15), on ray distances normalised to [0, 1].
+
+    L = sum_ij w_i w_j |s_i - s_j| + 1/3 sum_i w_i^2 ds_i, with s the sample positions and ds the interval lengths
+    over each ray's sampled interval [t_min, t_max]. It is small when a ray's weight sits in one compact interval
+    and large when it is split between a floater and a surface behind it. The double sum is evaluated in O(S) from
+    exclusive running sums (the samples are sorted along the ray): sum_ij = 2 sum_i w_i (s_i W_<i - (ws)_<i).
+
+    Returns:
+        the loss of each ray (R,).
+    """
+    span = (t_max - t_min).clamp(min=1e-12)[:, None]
+    s = (z - t_min[:, None]) / span
+    ds = deltas / span
+    ws = weights * s
+    w_before = torch.cumsum(weights, dim=-1) - weights
+    ws_before = torch.cumsum(ws, dim=-1) - ws
+    cross = 2 * (weights * (s * w_before - ws_before)).sum(dim=-1)
+    return cross + (weights.square() * ds).sum(dim=-1) / 3

@@ -26,7 +26,7 @@ from darenerf_plugin.fields.base import Field, FieldConfig, FieldContext
 from darenerf_plugin.fields.plane_field import PlaneFieldConfig
 from darenerf_plugin.kernels.rays import ray_box_intersect
 from darenerf_plugin.kernels.sampling import samples_for_box, stratified_samples
-from darenerf_plugin.kernels.volume import composite, render_weights
+from darenerf_plugin.kernels.volume import composite, distortion_loss, render_weights
 from darenerf_plugin.models.base import Loss, Model, ModelConfig, ModelContext, per_step, ray_mean
 from darenerf_plugin.models.occupancy import OccupancyGrid
 
@@ -125,6 +125,11 @@ class RadianceModelConfig(ModelConfig):
     occlusion_fraction: float = 0.1
     """Share of each ray's sampled interval, from its start, that the occlusion loss covers (FreeNeRF: the first 10
     of 128 samples)."""
+    distortion_weight: float = 0.0
+    """Weight of mip-NeRF 360's distortion loss (Barron et al. 2022, sec. 3), on each ray's sampled interval
+    normalised to [0, 1], averaged over the rays: it penalises a ray whose weight is split between a floater and
+    the surface behind it, anywhere along the ray (the occlusion loss covers only the interval's start). K-Planes
+    uses 0.001 on DyNeRF's videos; 0 = off (neither HexPlane nor DaReNeRF has it)."""
 
     def problems(self) -> Iterator[tuple[str, str]]:
         # a zero step or sample cap gives rays without samples (or infinitely many); a zero distance scale makes
@@ -141,6 +146,8 @@ class RadianceModelConfig(ModelConfig):
             yield "occlusion_weight", f"must be >= 0, got {self.occlusion_weight}"
         if not 0 < self.occlusion_fraction <= 1:
             yield "occlusion_fraction", f"must be in (0, 1], got {self.occlusion_fraction}"
+        if self.distortion_weight < 0:
+            yield "distortion_weight", f"must be >= 0, got {self.distortion_weight}"
 
 
 def voxels_to_reso(n_voxels: int, box: Tensor) -> tuple[int, int, int]:
@@ -321,6 +328,8 @@ class RadianceModel(Model):
             in_front = valid & (z < front[:, None])
             # per ray: the front samples' density over the ray's sample count (FreeNeRF's (1/K) sum_k m_k sigma_k)
             out["_occlusion"] = (sigma * in_front).sum(-1) / max(n_samples, 1)
+        if self.config.distortion_weight > 0 and torch.is_grad_enabled():
+            out["_distortion"] = distortion_loss(weights, z, deltas, t_min, t_max)
         return out
 
     def early_stop(self, batch: RayBatch) -> bool:
@@ -387,6 +396,8 @@ class RadianceModel(Model):
         out = {"mse": ray_mean(F.mse_loss(outputs["rgb"], batch.rgb))}
         if "_occlusion" in outputs:
             out["occlusion"] = ray_mean(self.config.occlusion_weight * outputs["_occlusion"].mean())
+        if "_distortion" in outputs:
+            out["distortion"] = ray_mean(self.config.distortion_weight * outputs["_distortion"].mean())
         # the field's regularisers depend on its parameters only, not on the rays
         out.update({k: per_step(v) for k, v in self.field.losses(outputs["_state"], lr_scale).items()})
         return out
@@ -413,6 +424,9 @@ class RadianceModel(Model):
             out.append(("occlusion loss", f"weight {self.config.occlusion_weight:g} on the first "
                                           f"{self.config.occlusion_fraction:.0%} of each ray",
                         "density in front of the cameras penalised (FreeNeRF)"))
+        if self.config.distortion_weight > 0:
+            out.append(("distortion loss", f"weight {self.config.distortion_weight:g}",
+                        "rays' weight split along the ray penalised (mip-NeRF 360)"))
         if g.upsample_steps:
             sched = log_schedule(g.init_voxels, g.final_voxels, len(g.upsample_steps))
             t = f", time {g.time_init} -> {g.time_final}" if self.context.dynamic else ""

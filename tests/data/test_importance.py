@@ -246,6 +246,20 @@ def test_stage_boundaries_scale_with_max_steps(tmp_path):
     assert s.boundaries == (10_000, 60_000)  # DaReNeRF: 10k / 50k / 40k
 
 
+def test_ist_warmup_comes_before_the_isg_stages_which_share_the_rest(tmp_path):
+    src = synthetic_source(tmp_path, two_cameras())
+    s = sampler(src, max_steps=2000, ist_warmup=0.2)
+    assert (s.warmup_end, s.boundaries) == (400, (560, 1360))  # 400 + 0.1 / 0.6 of the remaining 1600
+    assert [s.stage(k) for k in (0, 399, 400, 559, 560, 1359, 1360, 1999)] == [2, 2, 0, 0, 1, 1, 2, 2]
+    # the warm-up draws by the IST table, draw for draw as the IST stage does
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    assert torch.equal(s.sample(500, 10, g()), s.sample(500, 1500, g()))
+    assert s.describe().startswith("hierarchical: IST alpha 0.2 (+-25 frames) steps 0-399, ISG gamma 0.02 on "
+                                   "keyframes (every 30) steps 400-559, ISG gamma 0.02 steps 560-1359, IST alpha")
+    with pytest.raises(ConfigError, match="ist-warmup"):
+        sampler(src, ist_warmup=1.0)
+
+
 def test_description_names_each_stage_a_run_reaches(tmp_path):
     s = sampler(synthetic_source(tmp_path, two_cameras()), max_steps=2000)
     text = s.describe()
