@@ -48,6 +48,7 @@ def test_model_adds_it_only_when_weighted_and_training(make_model, batch_of):
     out = model(rays)
     loss = model.losses(out, labelled, 1.0)["distortion"]
     assert loss.reduction == "ray_mean"
+    assert float(out["_distortion"].min()) > 0  # the initial field has density along both rays
     assert float(loss.value) == pytest.approx(0.5 * float(out["_distortion"].mean()))
     with torch.no_grad():
         assert "_distortion" not in model(rays, jitter=False)  # evaluation renders skip it
