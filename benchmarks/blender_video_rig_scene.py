@@ -29,11 +29,13 @@ def parse() -> argparse.Namespace:
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--samples", type=int, default=32)
+    ap.add_argument("--surfaces", choices=("patterned", "noise"), default="patterned")
     argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
     return ap.parse_args(argv)
 
 
-def material(name: str, kind: str, colors: tuple[tuple[float, ...], ...], scale: float) -> bpy.types.Material:
+def material(name: str, kind: str, colors: tuple[tuple[float, ...], ...], scale: float,
+             ramp_range: tuple[float, float] = (0.0, 1.0), detail: float | None = None) -> bpy.types.Material:
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
@@ -42,6 +44,8 @@ def material(name: str, kind: str, colors: tuple[tuple[float, ...], ...], scale:
     tex = nodes.new({"brick": "ShaderNodeTexBrick", "checker": "ShaderNodeTexChecker",
                      "wave": "ShaderNodeTexWave", "noise": "ShaderNodeTexNoise"}[kind])
     tex.inputs["Scale"].default_value = scale
+    if detail is not None:
+        tex.inputs["Detail"].default_value = detail
     if kind in ("brick", "checker"):
         tex.inputs["Color1"].default_value = colors[0]
         tex.inputs["Color2"].default_value = colors[1]
@@ -52,12 +56,13 @@ def material(name: str, kind: str, colors: tuple[tuple[float, ...], ...], scale:
         ramp = nodes.new("ShaderNodeValToRGB")
         ramp.color_ramp.elements[0].color = colors[0]
         ramp.color_ramp.elements[1].color = colors[1]
+        ramp.color_ramp.elements[0].position, ramp.color_ramp.elements[1].position = ramp_range
         links.new(tex.outputs["Fac"], ramp.inputs["Fac"])
         links.new(ramp.outputs["Color"], bsdf.inputs["Base Color"])
     return mat
 
 
-def build_scene(frames: int) -> None:
+def build_scene(frames: int, surfaces: str = "patterned") -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 0, frames - 1
@@ -65,11 +70,18 @@ def build_scene(frames: int) -> None:
     bpy.ops.mesh.primitive_plane_add(size=1, location=(0, 4.2, 2.0), rotation=(math.pi / 2, 0, 0))
     wall = bpy.context.object
     wall.scale = (10, 5, 1)
-    wall.data.materials.append(material("bricks", "brick", ((0.55, 0.18, 0.1, 1), (0.35, 0.12, 0.08, 1),
-                                                            (0.8, 0.8, 0.75, 1)), 1.2))
+    # "noise": the wall's and the floor's colours as aperiodic noise (its contrast stretched: the noise's values
+    # gather around 0.5), so that no depth but the true one matches the views; a periodic texture seen from a few
+    # cameras is matched as well at aliased depths
+    if surfaces == "patterned":
+        wall_mat = material("bricks", "brick", ((0.55, 0.18, 0.1, 1), (0.35, 0.12, 0.08, 1), (0.8, 0.8, 0.75, 1)), 1.2)
+        floor_mat = material("floor", "checker", ((0.85, 0.85, 0.8, 1), (0.15, 0.2, 0.3, 1)), 6.0)
+    else:
+        wall_mat = material("bricks", "noise", ((0.55, 0.18, 0.1, 1), (0.8, 0.8, 0.75, 1)), 12.0, (0.4, 0.6), 8.0)
+        floor_mat = material("floor", "noise", ((0.85, 0.85, 0.8, 1), (0.15, 0.2, 0.3, 1)), 12.0, (0.4, 0.6), 8.0)
+    wall.data.materials.append(wall_mat)
     bpy.ops.mesh.primitive_plane_add(size=10, location=(0, 1.5, 0))
-    bpy.context.object.data.materials.append(material("floor", "checker", ((0.85, 0.85, 0.8, 1),
-                                                                         (0.15, 0.2, 0.3, 1)), 6.0))
+    bpy.context.object.data.materials.append(floor_mat)
     # a monkey head turning once about its vertical axis
     bpy.ops.mesh.primitive_monkey_add(size=0.9, location=(-0.9, 2.4, 0.7))
     monkey = bpy.context.object
@@ -163,7 +175,7 @@ def depth_range(scene: bpy.types.Scene, cam: bpy.types.Object, width: int, heigh
 
 def main() -> None:
     args = parse()
-    build_scene(args.frames)
+    build_scene(args.frames, args.surfaces)
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"

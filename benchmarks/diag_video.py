@@ -263,6 +263,17 @@ class RegionError:
         return np.sqrt(self.per_pixel / self.frames)
 
 
+def static_depth_spread(depths: list[np.ndarray], moving_any: np.ndarray | None) -> dict | None:
+    """How much the static part of one camera's view moves in time: a static pixel's surface should stay put, so
+    the std over the frames of its expected depth, averaged over the pixels static in every frame, beside their
+    median depth. None without two frames or a static pixel."""
+    if len(depths) < 2 or moving_any is None or not (~moving_any).any():
+        return None
+    d = np.stack(depths)[:, ~moving_any]
+    return {"mean": round(float(d.std(0).mean()), 4), "median_depth": round(float(np.median(d)), 4),
+            "pixels": int((~moving_any).sum()), "frames": len(depths)}
+
+
 def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, chunk: int,
                     moving_threshold: float = 0.01) -> tuple[dict, object]:
     import imageio.v3 as iio
@@ -292,7 +303,7 @@ def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, ch
         result["train_psnr_per_camera"] = per_cam
         result["train_frames"] = picks
         test = dm.test
-        frames, rows = [], []
+        frames, rows, depths, moving_any = [], [], [], None
         regions = RegionError()
         t_test = test.images.frames_per_camera
         medians = [temporal_median(cam.array()) for cam in test.images.cameras]
@@ -302,8 +313,11 @@ def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, ch
                 continue
             pred, gt, depth, acc = render(test, i)
             frames.append(round(float(psnr(pred, gt)), 2))
-            regions.add(((pred - gt) ** 2).mean(-1).numpy(),
-                        moving_pixels(gt.numpy(), medians[i // t_test], moving_threshold))
+            moving = moving_pixels(gt.numpy(), medians[i // t_test], moving_threshold)
+            regions.add(((pred - gt) ** 2).mean(-1).numpy(), moving)
+            if i // t_test == 0:  # the first test camera's frames: how much its static geometry moves in time
+                depths.append(depth.numpy())
+                moving_any = moving if moving_any is None else moving_any | moving
             if i % t_test in show:
                 rows.append((pred, gt, depth, acc))
         # moving vs static pixels: each test frame against its camera's temporal median (ground truth alone)
@@ -328,6 +342,9 @@ def run_diagnostics(out: Path, run: Path, train_frames: int, test_every: int, ch
         acc_all = torch.stack([r[3] for r in rows])
         result["test_depth_5_50_95"] = [round(float(depth_all.quantile(q)), 3) for q in (0.05, 0.5, 0.95)]
         result["test_accumulation_mean"] = round(float(acc_all.mean()), 4)
+        spread = static_depth_spread(depths, moving_any)
+        if spread is not None:
+            result["test_static_depth_time_std"] = spread
         if model.occupancy.active:
             result["occupied_fraction"] = round(float(model.occupancy.grid.float().mean()), 4)
         if model.context.dynamic:
@@ -433,6 +450,10 @@ def main() -> None:
               f"depth 5/50/95 % {summary['test_depth_5_50_95']}, accumulation {summary['test_accumulation_mean']}")
         r = summary["test_psnr_by_region"]
         print(f"  test PSNR of moving pixels {r['moving']} ({r['moving_share']:.1%} of them), static {r['static']}")
+        if "test_static_depth_time_std" in summary:
+            d = summary["test_static_depth_time_std"]
+            print(f"  static pixels' depth over time: std {d['mean']} (median depth {d['median_depth']}; "
+                  f"{d['pixels']} pixels static in all {d['frames']} frames)")
     if "occupancy_culling" in summary:
         print(f"  occupancy now: {summary['occupancy_culling']}")
     if "weights" in summary:

@@ -57,6 +57,8 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--samples", type=int, default=32, help="Cycles samples per pixel")
+    ap.add_argument("--surfaces", choices=("patterned", "noise"), default="patterned",
+                    help="the wall and the floor as bricks and checks (periodic) or as aperiodic noise")
     ap.add_argument("--blender", default="blender", help="Blender executable")
     args = ap.parse_args()
     if shutil.which(args.blender) is None:
@@ -67,7 +69,7 @@ def main() -> int:
     subprocess.run([args.blender, "-b", "--python", str(SCENE_SCRIPT), "--", "--out", str(work),
                     "--cameras", str(args.cameras), "--arc-degrees", str(args.arc_degrees),
                     "--radius", str(args.radius), "--frames", str(args.frames), "--width", str(args.width),
-                    "--height", str(args.height), "--samples", str(args.samples)],
+                    "--height", str(args.height), "--samples", str(args.samples), "--surfaces", args.surfaces],
                    check=True, stdout=subprocess.DEVNULL)
     cameras = json.loads((work / "cameras.json").read_text())
     for cam in cameras["cameras"]:

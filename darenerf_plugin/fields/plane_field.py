@@ -82,6 +82,15 @@ class PlaneFieldConfig(FieldConfig):
     """Initial planes are init_scale * N(0, 1) + init_shift (TensoRF and HexPlane_Slim: 0.1, 0)."""
     init_shift: float = 0.0
     """See init_scale."""
+    static_init: bool = False
+    """Dynamic scenes: start the field static, as K-Planes does (Fridovich-Keil et al. 2023, its time planes
+    initialised to 1): the ZT / YT / XT planes start at 1 and the spatial planes at init_scale^2 * N(0, 1) (+
+    init_shift), so the fused features P_k Q_k start at the texels with the spread of the random init (the product
+    of two init_scale * N(0, 1) draws; 1.5x it between texels, where interpolation no longer shrinks a random time
+    plane) but equal at every time, and the field varies in time only where the gradients make
+    it. False: every plane random (HexPlane, DaReNeRF), each time slice starting from its own field. On a wide
+    5-camera video rig it lowered both methods by 5 dB (BENCHMARKS.md, "The sparse-rig trap: more suspects, and
+    when it is set")."""
     tv_spatial: float = 0.0
     """TV weight on the spatial planes (density and appearance; supplementary E.1: 1e-5 on Plenoptic)."""
     tv_temporal: float = 0.0
@@ -134,13 +143,16 @@ class PlaneField(Field):
         reso, time_reso = self._round(context.grid_reso, context.time_reso)
         comps = {"density": config.density_components, "app": config.app_components}
         init_2d, init_lines = [], []
+        # the same draws either way (static_init rescales and replaces them), so the random stream is the same
+        static = config.static_init and self.dynamic
         for g in GROUPS:
             for k in range(3):
-                init_2d.append(self._init_plane(comps[g][k], self._plane_hw(k, reso)))
+                init = self._init_plane(comps[g][k], self._plane_hw(k, reso))
+                init_2d.append((init - config.init_shift) * config.init_scale + config.init_shift if static else init)
         for g in GROUPS:
             for k in range(3):
                 init = self._init_plane(comps[g][k], self._partner_hw(k, reso, time_reso))
-                (init_2d if self.dynamic else init_lines).append(init)
+                (init_2d if self.dynamic else init_lines).append(torch.ones_like(init) if static else init)
         self.planes: PlaneParam = config.planes.setup(init_planes=init_2d)
         # lines are 1-D signals: always dense (only used for static scenes)
         self.lines = DensePlanes(DensePlaneConfig(), init_lines) if init_lines else None
@@ -249,8 +261,11 @@ class PlaneField(Field):
         else:
             why = "static scene (no times): no time planes; plane x line pairs (TensoRF VM)"
         planes = self.config.planes
-        return [("field", registered_name(self.config), why),
-                ("planes", registered_name(planes), planes.describe())]
+        out = [("field", registered_name(self.config), why),
+               ("planes", registered_name(planes), planes.describe())]
+        if self.config.static_init and self.dynamic:
+            out.append(("initial field", "static: time planes 1", "varies in time only where trained to (K-Planes)"))
+        return out
 
     def losses(self, state: PlaneFieldState, scale: float) -> dict[str, Tensor]:
         cfg = self.config

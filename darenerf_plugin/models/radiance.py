@@ -131,6 +131,15 @@ class RadianceModelConfig(ModelConfig):
     the surface behind it, anywhere along the ray (the occlusion loss covers only the interval's start). K-Planes
     uses 0.001 on DyNeRF's videos; 0 = off (neither HexPlane nor DaReNeRF has it)."""
 
+    view_warmup: float = 0.0
+    """Share of the run over which the view direction reaches the colour MLP gradually: it is scaled by
+    min(1, step / (view_warmup * (max_steps - 1))), full at the last step at most (the direction a saved model
+    renders with), so the colour starts view-independent and the geometry has to explain the
+    training views before view-dependent colour can (NeRF++'s shape-radiance ambiguity, Zhang et al. 2020, sec. 3:
+    a colour free to vary with the direction fits a few views with wrong geometry); 0 = the full view direction
+    from the first step (HexPlane, DaReNeRF). On a wide 5-camera video rig 1.0 recovered part of the sparse-rig
+    trap and 0.2 did not (BENCHMARKS.md, "The sparse-rig trap: more suspects, and when it is set")."""
+
     def problems(self) -> Iterator[tuple[str, str]]:
         # a zero step or sample cap gives rays without samples (or infinitely many); a zero distance scale makes
         # every sample transparent; a weight threshold of 1 or more evaluates the colour nowhere
@@ -148,6 +157,8 @@ class RadianceModelConfig(ModelConfig):
             yield "occlusion_fraction", f"must be in (0, 1], got {self.occlusion_fraction}"
         if self.distortion_weight < 0:
             yield "distortion_weight", f"must be >= 0, got {self.distortion_weight}"
+        if not 0 <= self.view_warmup <= 1:
+            yield "view_warmup", f"must be in [0, 1] (a share of the run), got {self.view_warmup}"
 
 
 def voxels_to_reso(n_voxels: int, box: Tensor) -> tuple[int, int, int]:
@@ -186,6 +197,7 @@ class RadianceModel(Model):
         self._time_schedule = dict(zip(g.upsample_steps, log_schedule(g.time_init, g.time_final, len(g.upsample_steps))))
         self._jitter_gen: torch.Generator | None = None
         self._notes: list[dict[str, str]] = []
+        self._view_scale = 1.0  # set per step by before_step; a loaded model renders with the full direction
 
     # ----------------------------------------------------------------------------------------------- schedule
     def set_generator(self, gen: torch.Generator) -> None:
@@ -208,6 +220,7 @@ class RadianceModel(Model):
 
     def before_step(self, step: int) -> list[str]:
         events: list[str] = []
+        self._view_scale = self.view_scale(step)
         occ = self.config.occupancy
         if step in occ.update_steps:
             events += self.update_occupancy(shrink=occ.shrink_box and not self.context.ndc and not self.occupancy.active,
@@ -219,6 +232,11 @@ class RadianceModel(Model):
             self.reso.copy_(torch.tensor(reso))
             events.append(f"upsample to {reso} x T={self._time_schedule[step]}")
         return events
+
+    def view_scale(self, step: int) -> float:
+        """The factor on the colour MLP's view direction at ``step`` (:attr:`RadianceModelConfig.view_warmup`)."""
+        span = self.config.view_warmup * (self.context.max_steps - 1)
+        return 1.0 if span <= 0 else min(1.0, step / span)
 
     def samples_per_ray(self) -> int | None:
         return self._step_and_samples()[1]
@@ -319,6 +337,8 @@ class RadianceModel(Model):
         if bool(app.any()):
             ta = times[app][:, None] if times is not None else None
             dirs = viewdirs[:, None, :].expand(-1, n_used, -1)[app]
+            if self._view_scale != 1.0:
+                dirs = dirs * self._view_scale
             rgb = rgb.masked_scatter(app[..., None], self.field.color(state, xn[app], ta, dirs).to(rgb.dtype))
         color, acc, depth = composite(weights, rgb, z, batch.background)
         out = {"rgb": color, "accumulation": acc, "depth": depth, "_state": state,  # type: ignore[dict-item]
@@ -427,6 +447,9 @@ class RadianceModel(Model):
         if self.config.distortion_weight > 0:
             out.append(("distortion loss", f"weight {self.config.distortion_weight:g}",
                         "rays' weight split along the ray penalised (mip-NeRF 360)"))
+        if self.config.view_warmup > 0:
+            out.append(("view warm-up", f"view direction ramped in over the first {self.config.view_warmup:.0%} "
+                                        "of the steps", "colour view-independent at the start"))
         if g.upsample_steps:
             sched = log_schedule(g.init_voxels, g.final_voxels, len(g.upsample_steps))
             t = f", time {g.time_init} -> {g.time_final}" if self.context.dynamic else ""

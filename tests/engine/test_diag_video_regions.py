@@ -51,3 +51,14 @@ def test_streamed_top_share_equals_the_sorted_share(load_benchmark):
         assert abs(top_share(iter(frames), k) - expected) < 1e-6
     # golden case: the two largest of 1..8 hold 15 / 36 of the total
     assert abs(top_share(iter([np.arange(1, 5.0), np.arange(5, 9.0)]), 2) - 15 / 36) < 1e-7
+
+
+def test_static_depth_spread_golden_case(load_benchmark):
+    diag = load_benchmark("diag_video")
+    depths = [np.array([[2.0, 5.0], [3.0, 9.0]]), np.array([[4.0, 1.0], [3.0, 9.0]])]
+    moving = np.array([[False, True], [False, False]])  # the pixel at (0, 1) moves: left out
+    # static pixels' stds over the two frames: 1, 0, 0 -> mean 1/3; their depths 2, 4, 3, 3, 9, 9 -> median 3.5
+    assert diag.static_depth_spread(depths, moving) == {"mean": 0.3333, "median_depth": 3.5, "pixels": 3,
+                                                        "frames": 2}
+    assert diag.static_depth_spread(depths[:1], moving) is None
+    assert diag.static_depth_spread(depths, np.ones((2, 2), bool)) is None
