@@ -138,7 +138,8 @@ class RadianceModelConfig(ModelConfig):
     training views before view-dependent colour can (NeRF++'s shape-radiance ambiguity, Zhang et al. 2020, sec. 3:
     a colour free to vary with the direction fits a few views with wrong geometry); 0 = the full view direction
     from the first step (HexPlane, DaReNeRF). On a wide 5-camera video rig 1.0 recovered part of the sparse-rig
-    trap and 0.2 did not (BENCHMARKS.md, "The sparse-rig trap: more suspects, and when it is set")."""
+    trap and 0.2 did not; on a 7-camera one 1.0 set the trap (BENCHMARKS.md, "The sparse-rig trap: more suspects,
+    and when it is set")."""
 
     def problems(self) -> Iterator[tuple[str, str]]:
         # a zero step or sample cap gives rays without samples (or infinitely many); a zero distance scale makes
