@@ -87,10 +87,9 @@ class PlaneFieldConfig(FieldConfig):
     initialised to 1): the ZT / YT / XT planes start at 1 and the spatial planes at init_scale^2 * N(0, 1) (+
     init_shift), so the fused features P_k Q_k start at the texels with the spread of the random init (the product
     of two init_scale * N(0, 1) draws; 1.5x it between texels, where interpolation no longer shrinks a random time
-    plane) but equal at every time, and the field varies in time only where the gradients make
-    it. False: every plane random (HexPlane, DaReNeRF), each time slice starting from its own field. On a wide
-    5-camera video rig it lowered both methods by 5 dB (BENCHMARKS.md, "The sparse-rig trap: more suspects, and
-    when it is set")."""
+    plane) but equal at every time, and the field varies in time only where the gradients make it. False: every
+    plane random (HexPlane, DaReNeRF), each time slice starting from its own field. On a wide 5-camera video rig it
+    lowered both methods by 5 dB (BENCHMARKS.md, "The sparse-rig trap: more suspects, and when it is set")."""
     tv_spatial: float = 0.0
     """TV weight on the spatial planes (density and appearance; supplementary E.1: 1e-5 on Plenoptic)."""
     tv_temporal: float = 0.0

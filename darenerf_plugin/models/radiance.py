@@ -134,9 +134,9 @@ class RadianceModelConfig(ModelConfig):
     view_warmup: float = 0.0
     """Share of the run over which the view direction reaches the colour MLP gradually: it is scaled by
     min(1, step / (view_warmup * (max_steps - 1))), full at the last step at most (the direction a saved model
-    renders with), so the colour starts view-independent and the geometry has to explain the
-    training views before view-dependent colour can (NeRF++'s shape-radiance ambiguity, Zhang et al. 2020, sec. 3:
-    a colour free to vary with the direction fits a few views with wrong geometry); 0 = the full view direction
+    renders with), so the colour starts view-independent and the geometry has to explain the training views
+    before view-dependent colour can (NeRF++'s shape-radiance ambiguity, Zhang et al. 2020, sec. 3: a colour free
+    to vary with the direction fits a few views with wrong geometry); 0 = the full view direction
     from the first step (HexPlane, DaReNeRF). On a wide 5-camera video rig 1.0 recovered part of the sparse-rig
     trap and 0.2 did not; on a 7-camera one 1.0 set the trap (BENCHMARKS.md, "The sparse-rig trap: more suspects,
     and when it is set")."""
@@ -311,6 +311,8 @@ class RadianceModel(Model):
         o, d = batch.origins, batch.dirs
         dnorm = torch.linalg.norm(d, dim=-1)
         viewdirs = d / dnorm.clamp(min=1e-12)[:, None]
+        if self._view_scale != 1.0:  # once per ray, before the directions are repeated for every coloured sample
+            viewdirs = viewdirs * self._view_scale
         t_min, t_max, hit = ray_box_intersect(o, d, self.aabb, self.context.near, self.context.far)
         step, n_samples = self._step_and_samples()
         u = torch.rand(len(batch), generator=self._jitter_gen, device=o.device) if jitter else None
@@ -338,8 +340,6 @@ class RadianceModel(Model):
         if bool(app.any()):
             ta = times[app][:, None] if times is not None else None
             dirs = viewdirs[:, None, :].expand(-1, n_used, -1)[app]
-            if self._view_scale != 1.0:
-                dirs = dirs * self._view_scale
             rgb = rgb.masked_scatter(app[..., None], self.field.color(state, xn[app], ta, dirs).to(rgb.dtype))
         color, acc, depth = composite(weights, rgb, z, batch.background)
         out = {"rgb": color, "accumulation": acc, "depth": depth, "_state": state,  # type: ignore[dict-item]
