@@ -239,7 +239,8 @@ class PlenopticDataParser(DataParser):
         near_z, far_z = P.world_depth_range(rig.bounds, self.config.world_far_scale)
         fx, fy, cx, cy = (rig.intrinsics[:, i] for i in range(4))
         box = P.frustum_box(rig.c2w, fx, fy, cx, cy, w, h, near_z, far_z)
-        meta = dict(rig.metadata, split_cameras=[names[c] for c in cams],
+        # the split's cameras' normalised depth bounds: the hierarchical sampler measures the rig's spacing with them
+        meta = dict(rig.metadata, split_cameras=[names[c] for c in cams], camera_bounds=rig.bounds[cams].tolist(),
                     frame_caches=[str(s.path) for s in sources],
                     world_box=P.world_box_note(near_z, far_z, self.config.world_far_scale))
         return DataparserOutputs(

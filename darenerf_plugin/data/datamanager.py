@@ -219,7 +219,7 @@ class DataManager:
         if training:  # evaluation and rendering draw no training batches
             candidates = self._candidates()
             self.sampler = config.sampler.setup(data=train, context=SamplerContext(max_steps, candidates, cache_dir))
-            self.notes.append(("pixel sampler", self.sampler.describe(), ""))
+            self.notes.append(("pixel sampler", self.sampler.describe(), self.sampler.reason()))
         self.generator = torch.Generator().manual_seed(0)
         self._resident: Tensor | None = None  # (N * H * W, C) uint8 training pixels on the device, when held there
 

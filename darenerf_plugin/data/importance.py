@@ -61,6 +61,7 @@ from torch import Tensor
 
 from darenerf_plugin.configs.base import builds
 from darenerf_plugin.data.dataparser import DataparserOutputs
+from darenerf_plugin.data.rig_spacing import rig_spacing_degrees
 from darenerf_plugin.data.samplers import PixelSampler, PixelSamplerConfig, SamplerContext
 from darenerf_plugin.data.video_cache import CameraFrames, VideoFrameSource, derived_cache, derived_path, open_npy
 from darenerf_plugin.errors import ConfigError
@@ -352,6 +353,9 @@ def bisect_right(get: Callable[[np.ndarray], np.ndarray], target: np.ndarray, si
 class HierarchicalSamplerConfig(PixelSamplerConfig):
     """DyNeRF hierarchical training: ISG on keyframes, ISG on all frames, then IST (video datasets only)."""
 
+    # a saved config without wide_rig_degrees was trained with the stage fractions on every rig
+    SAVED_BEFORE_DEFAULTS = {"wide_rig_degrees": None}
+
     stage_fractions: tuple[float, float, float] = (0.1, 0.5, 0.4)
     """Fractions of max_steps spent in stages 1 / 2 / 3 (DaReNeRF: 10k / 50k / 40k of 100k)."""
     isg_gamma_stage1: float = 0.02
@@ -370,6 +374,17 @@ class HierarchicalSamplerConfig(PixelSamplerConfig):
     geometry before ISG concentrates the draws on the moving pixels: 0.2 learned a wide 6-camera rig that the
     shipped stages did not, and trapped DaReNeRF on a 16-camera one (BENCHMARKS.md, "The sparse-rig trap over
     samplers and seeds")."""
+    wide_rig_degrees: float | None = 13.0
+    """On a rig whose neighbouring training cameras stand at least this many degrees apart as the scene sees them
+    (the median over the cameras, ``darenerf_plugin/data/rig_spacing.py``), IST draws from the first step and the
+    ISG stages are skipped (stage fractions (0, 0, 1), no IST warm-up). On such rigs the ISG stages, which spend
+    the first steps on the moving pixels (whose geometry a few far-apart views pin down poorly), let about half
+    the runs measured settle a static geometry too near within the first few hundred steps, which the rest of
+    the run does not undo; with IST from the start one run in twenty did. The threshold lies between the widest
+    rig measured where the ISG stages were better (10.7 degrees) and the narrowest wide one (14.0); the shared
+    kitchen and studio and a 16-camera arc (about 5 degrees) keep the stages (BENCHMARKS.md, "The sparse-rig
+    trap: a rule from the rig's spacing"). None = the stage fractions on every rig. Needs the cameras' depth
+    bounds from the dataparser (the plenoptic one gives them); without them the stage fractions hold."""
     weight_block: int = 1
     """Store one weight per block x block pixels (the block's sum) and draw uniformly inside the chosen block;
     1 = per-pixel weights. K-Planes' recipe amounts to 2 at the 2x training resolution."""
@@ -380,6 +395,21 @@ class HierarchicalSamplerConfig(PixelSamplerConfig):
     HexPlane on the kitchen video (BENCHMARKS.md, "Where DaReNeRF's fitting deficit comes from")."""
     chunk_megabytes: int = 64
     """Memory budget of one tile of frames while computing the median and IST."""
+
+
+def training_rig_spacing(data: DataparserOutputs, source: VideoFrameSource) -> float | None:
+    """The training cameras' spacing in degrees (:func:`rig_spacing_degrees`), or None where the dataparser gives
+    no per-camera depth bounds (``metadata["camera_bounds"]``) or the rig has one camera."""
+    bounds = (getattr(data, "metadata", None) or {}).get("camera_bounds")
+    n = len(source.cameras)
+    if bounds is None or n < 2 or len(bounds) != n:
+        return None
+    # the video split lists each camera's frames together: one pose per camera
+    c2w = data.cameras.c2w[:: source.frames_per_camera][:n].double().numpy()
+    try:
+        return rig_spacing_degrees(c2w, np.asarray(bounds, float))
+    except ValueError:  # no common viewing direction, or a camera at the scene point: no spacing to speak of
+        return None
 
 
 @builds(HierarchicalSamplerConfig)
@@ -409,6 +439,8 @@ class HierarchicalSampler(PixelSampler):
             raise ConfigError(f"--datamanager.sampler.ist-alpha must be in [0, 1], got {c.ist_alpha}")
         if not 0 <= c.ist_warmup < 1:
             raise ConfigError(f"--datamanager.sampler.ist-warmup must be in [0, 1), got {c.ist_warmup}")
+        if c.wide_rig_degrees is not None and not c.wide_rig_degrees > 0:
+            raise ConfigError(f"--datamanager.sampler.wide-rig-degrees must be > 0 (or None), got {c.wide_rig_degrees}")
         if not 0 <= c.uniform_fraction <= 1:
             raise ConfigError(f"--datamanager.sampler.uniform-fraction must be in [0, 1], got {c.uniform_fraction}")
         for name in ("ist_shift", "keyframe_every", "weight_block", "chunk_megabytes"):
@@ -421,8 +453,11 @@ class HierarchicalSampler(PixelSampler):
         self.source = source
         self.hw = source.hw
         self.frames = source.frames_per_camera
-        m, f = context.max_steps, c.stage_fractions
-        self.warmup_end = w = int(round(c.ist_warmup * m))
+        self.spacing = training_rig_spacing(data, source)
+        self.wide_rig = c.wide_rig_degrees is not None and self.spacing is not None and \
+            self.spacing >= c.wide_rig_degrees
+        m, f = context.max_steps, ((0.0, 0.0, 1.0) if self.wide_rig else c.stage_fractions)
+        self.warmup_end = w = 0 if self.wide_rig else int(round(c.ist_warmup * m))
         self.boundaries = (w + int(round(f[0] * (m - w))), w + int(round((f[0] + f[1]) * (m - w))))
         self.stages: list[tuple[WeightTable, np.ndarray | None] | None] = [None, None, None]
         self._frame_cdf: list[np.ndarray | None] = [None, None, None]
@@ -540,3 +575,15 @@ class HierarchicalSampler(PixelSampler):
         used = ", ".join(f"{name} steps {a}-{b - 1}" for name, a, b in stages if b > a)
         return (f"hierarchical: {used}; weights per {c.weight_block}x{c.weight_block} block"
                 + (f"; {c.uniform_fraction:g} of each batch uniform" if c.uniform_fraction > 0 else ""))
+
+    def reason(self) -> str:
+        c = self.config
+        if self.spacing is None:
+            return "no per-camera depth bounds from the dataparser: the stage fractions, whatever the rig's spacing"
+        said = f"training cameras {self.spacing:.1f} degrees apart as the scene sees them"
+        if c.wide_rig_degrees is None:
+            return f"{said}; the stage fractions on every rig (wide_rig_degrees None)"
+        if self.wide_rig:
+            return (f"{said} (>= wide_rig_degrees {c.wide_rig_degrees:g}): IST from the first step, "
+                    "the ISG stages skipped")
+        return f"{said} (< wide_rig_degrees {c.wide_rig_degrees:g}): the stage fractions"

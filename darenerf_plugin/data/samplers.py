@@ -59,7 +59,12 @@ class PixelSampler(abc.ABC):
         before the training clock starts. Default: nothing."""
 
     def describe(self) -> str:
+        """What the sampler draws (components.json's "choice")."""
         return type(self).__name__
+
+    def reason(self) -> str:
+        """Why, where the data decided part of it (components.json's "why"); default: nothing."""
+        return ""
 
 
 @dataclasses.dataclass

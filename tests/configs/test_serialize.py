@@ -91,3 +91,15 @@ def test_a_saved_config_without_a_field_whose_default_changed_keeps_the_value_it
     assert serialize.from_dict(TrainConfig, d).dataparser.world_far_scale == 1.1
     del d["dataparser"]["world_far_scale"]
     assert serialize.from_dict(TrainConfig, d).dataparser.world_far_scale == 1.0
+
+
+def test_a_saved_sampler_config_without_the_wide_rig_rule_keeps_the_stages_on_every_rig():
+    """Runs written before the rig-spacing rule trained every rig with the stage fractions: rebuilt today (resume,
+    evaluation) they keep them rather than switch a wide rig to IST mid-run."""
+    from darenerf_plugin.data.importance import HierarchicalSamplerConfig
+
+    assert HierarchicalSamplerConfig().wide_rig_degrees == 13.0
+    d = serialize.to_dict(HierarchicalSamplerConfig(wide_rig_degrees=20.0))
+    assert serialize.from_dict(HierarchicalSamplerConfig, d).wide_rig_degrees == 20.0
+    del d["wide_rig_degrees"]
+    assert serialize.from_dict(HierarchicalSamplerConfig, d).wide_rig_degrees is None

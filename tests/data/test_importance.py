@@ -270,6 +270,9 @@ def test_description_names_each_stage_a_run_reaches(tmp_path):
     text = short.describe()
     assert "keyframes" not in text and "--" not in text
     assert text.startswith("hierarchical: ISG gamma 0.02 steps 0-0, IST alpha")
+    # data without per-camera depth bounds (a parser that gives none): no spacing, so the stage fractions hold
+    assert s.spacing is None and not s.wide_rig
+    assert s.reason().startswith("no per-camera depth bounds")
 
 
 def test_static_clip_falls_back_to_uniform_under_isg(tmp_path):

@@ -1,10 +1,11 @@
 """Video rig geometry: for every rig shape, in whatever ray space the data chooses, the rays of all training cameras
 through one visible scene point meet at that point inside the scene box and the sampled ray interval, and the test
-camera's content (between its depth bounds) lies inside the box.
+camera's content (between its depth bounds) lies inside the box; and the hierarchical sampler starts with IST on the
+wide rig only.
 
 The rigs are built here (tiny videos, poses_bounds.npy written from the camera layouts): the 6-camera planar rigs of
-the shared kitchen and studio scenes (5 training cameras, world space) and a Neural 3D Video-like arc of 19 cameras
-(18 training cameras, NDC as in the papers).
+the shared kitchen and studio scenes (5 training cameras, world space), a Neural 3D Video-like arc of 19 cameras
+(18 training cameras, NDC as in the papers) and a sparse wide arc of 6 (5 training cameras, world space).
 """
 
 from __future__ import annotations
@@ -112,7 +113,11 @@ RIGS = {
                           [0.0, 2.0, -0.45]), STUDIO_BOX, 2.6, False),
     # a Neural 3D Video-like rig: 19 cameras on a 60-degree arc, 4 units from the scene
     "arc19": (arc_rig(19, 4.0, 60.0, [0.0, 1.0, 0.0]), ((-1.0, 0.0, -0.8), (1.0, 2.0, 0.8)), 3.0, True),
+    # a sparse wide rig: 6 cameras on a 120-degree arc (5 training cameras 24 degrees apart around the target)
+    "arc6w": (arc_rig(6, 4.0, 120.0, [0.0, 1.0, 0.0]), ((-1.0, 0.0, -0.8), (1.0, 2.0, 0.8)), 3.0, False),
 }
+# the rigs whose training cameras stand far enough apart for the hierarchical sampler to start with IST
+WIDE_RIGS = {"arc6w"}
 
 
 @pytest.fixture(scope="module", params=sorted(RIGS))
@@ -238,3 +243,27 @@ def test_world_far_scale_puts_the_farthest_surface_inside_the_box(tmp_path):
     assert "far 1.1 x" in noted[1] and "inside it" in noted[1]
     with pytest.raises(DataError, match="world_far_scale"):
         PlenopticDataParserConfig(data=root, world_far_scale=0.9).setup()
+
+
+def test_only_the_wide_rig_starts_with_ist(rig_scene):
+    """The sampler's rig rule on each rig geometry: the planar rigs and the 19-camera arc keep DyNeRF's stages
+    (ISG first), the sparse wide arc draws by IST from the first step; None keeps the stages everywhere."""
+    from darenerf_plugin.data.importance import HierarchicalSamplerConfig
+    from darenerf_plugin.data.samplers import SamplerContext
+
+    name, *_ = rig_scene
+    train = rig_scene[3]
+    sampler = HierarchicalSamplerConfig(keyframe_every=1).setup(data=train, context=SamplerContext(1000))
+    wide = name in WIDE_RIGS
+    assert sampler.wide_rig is wide, (name, sampler.spacing)
+    # 24-degree steps on the arc of 6 seen from beyond its look-at point (the depth bounds' midpoints lie past it),
+    # 60 / 18 = 3.3 on the arc of 19, a 0.35-0.45 baseline at 4-5 units' depth on the planar rigs
+    assert sampler.spacing > 14 if wide else sampler.spacing < 8, (name, sampler.spacing)
+    assert [sampler.stage(s) for s in (0, 99, 100, 599, 600)] == ([2] * 5 if wide else [0, 0, 1, 1, 2]), name
+    # components.json: the stages drawn as the choice, the spacing and the rule as the reason
+    assert ("ISG" in sampler.describe()) is not wide
+    assert ("IST from the first step" in sampler.reason()) is wide
+    assert f"training cameras {sampler.spacing:.1f} degrees apart" in sampler.reason()
+    kept = HierarchicalSamplerConfig(wide_rig_degrees=None).setup(data=train, context=SamplerContext(1000))
+    assert [kept.stage(s) for s in (0, 100, 600)] == [0, 1, 2] and not kept.wide_rig
+    assert "on every rig (wide_rig_degrees None)" in kept.reason()
