@@ -378,9 +378,9 @@ class HierarchicalSamplerConfig(PixelSamplerConfig):
     """On a rig whose neighbouring training cameras stand at least this many degrees apart as the scene sees them
     (the median over the cameras, ``darenerf_plugin/data/rig_spacing.py``), IST draws from the first step and the
     ISG stages are skipped (stage fractions (0, 0, 1), no IST warm-up). On such rigs the ISG stages, which spend
-    the first steps on the moving pixels (whose geometry a few far-apart views pin down poorly), let about half
-    the runs measured settle a static geometry too near within the first few hundred steps, which the rest of
-    the run does not undo; with IST from the start one run in twenty did. The threshold lies between the widest
+    the first steps on the moving pixels (whose geometry a few far-apart views pin down poorly), let 12 runs of
+    the 20 measured settle a static geometry too near within the first few hundred steps, which the rest of the
+    run does not undo; with IST from the start 1 of 20 did. The threshold lies between the widest
     rig measured where the ISG stages were better (10.7 degrees) and the narrowest wide one (14.0); the shared
     kitchen and studio and a 16-camera arc (about 5 degrees) keep the stages (BENCHMARKS.md, "The sparse-rig
     trap: a rule from the rig's spacing"). None = the stage fractions on every rig. Needs the cameras' depth
