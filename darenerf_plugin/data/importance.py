@@ -400,7 +400,7 @@ class HierarchicalSamplerConfig(PixelSamplerConfig):
 def training_rig_spacing(data: DataparserOutputs, source: VideoFrameSource) -> float | None:
     """The training cameras' spacing in degrees (:func:`rig_spacing_degrees`), or None where the dataparser gives
     no per-camera depth bounds (``metadata["camera_bounds"]``) or the rig has one camera."""
-    bounds = (getattr(data, "metadata", None) or {}).get("camera_bounds")
+    bounds = data.metadata.get("camera_bounds")
     n = len(source.cameras)
     if bounds is None or n < 2 or len(bounds) != n:
         return None

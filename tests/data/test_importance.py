@@ -41,6 +41,7 @@ class FakeData(DataparserOutputs):
 
     def __init__(self, images: VideoFrameSource):  # a sampler reads no other field
         self.images = images
+        self.metadata = {}  # no per-camera depth bounds: the rig-spacing rule does not apply
 
 
 def sampler(source: VideoFrameSource, max_steps: int = 1000, **kw) -> imp.HierarchicalSampler:

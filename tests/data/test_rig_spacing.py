@@ -47,12 +47,19 @@ def test_two_parallel_cameras_subtend_twice_the_half_baseline_angle():
     assert rig_spacing_degrees(moved, 3.0 * np.array([[d, d], [d, d]])) == pytest.approx(want, rel=1e-9)
 
 
-def test_the_median_ignores_one_far_camera():
-    """Four cameras 2 degrees apart and one 30 degrees beyond them: the nearest-neighbour angles are
-    2, 2, 2, 2 (the fourth's nearest is the third) and 30, whose median is 2."""
-    ang = np.radians([0.0, 2.0, 4.0, 6.0, 36.0])
-    c = np.stack([[4 * math.sin(a), -4 * math.cos(a), 0.0] for a in ang])
-    np.testing.assert_allclose(neighbour_angles(c, np.zeros(3)), [2, 2, 2, 2, 30], rtol=1e-9)
+def test_each_camera_takes_its_nearest_neighbour_and_the_median_ignores_one_far_camera():
+    """Four cameras 2 degrees apart and one 30 degrees beyond them, on an arc around the origin: the nearest-
+    neighbour angles are 2, 2, 2, 2 (the fourth's nearest is the third, not the far one) and 30; the spacing, their
+    median seen from the origin (depth bounds centred on the distance that puts the rig's target there), is 2."""
+    deg = np.array([0.0, 2.0, 4.0, 6.0, 36.0])
+    ang = np.radians(deg)
+    c2w = np.stack([look_at([4 * math.sin(a), -4 * math.cos(a), 0.0], [0, 0, 0]) for a in ang])
+    np.testing.assert_allclose(neighbour_angles(c2w[:, :, 3], np.zeros(3)), [2, 2, 2, 2, 30], rtol=1e-9)
+    # on a circle the mean viewing direction points from the mean centre at the origin: |mean centre| away
+    depth = float(np.linalg.norm(c2w[:, :, 3].mean(axis=0)))
+    np.testing.assert_allclose(rig_target(c2w, depth), np.zeros(3), atol=1e-12)
+    bounds = np.stack([np.full(5, depth - 1.0), np.full(5, depth + 1.0)], 1)
+    assert rig_spacing_degrees(c2w, bounds) == pytest.approx(2.0, rel=1e-9)
 
 
 def test_degenerate_rigs_are_refused():
