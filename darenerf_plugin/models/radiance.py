@@ -125,6 +125,17 @@ class RadianceModelConfig(ModelConfig):
     occlusion_fraction: float = 0.1
     """Share of each ray's sampled interval, from its start, that the occlusion loss covers (FreeNeRF: the first 10
     of 128 samples)."""
+    occlusion_warmup: float = 0.0
+    """Share of the run over which the occlusion loss's covered share falls linearly from
+    ``occlusion_fraction_start`` to ``occlusion_fraction``, so that the scene is built from the back of the box
+    forward: a surface that forms too far is nearly right in disparity and comes forward as the range recedes
+    (density in front of a surface is a local move for gradient descent), while one that forms too near, as a
+    small rig's periodic wall can, explains the training views and stays. 0.2 from 0.9 took every kitchen run to
+    its far wall (+2-3 dB for both methods) and lowered both on studio by up to 1 dB, so no preset sets it
+    (BENCHMARKS.md, "Video rigs: the wall's two depths"). 0 = the fixed ``occlusion_fraction`` from the first step
+    (FreeNeRF); it needs ``occlusion_weight`` > 0."""
+    occlusion_fraction_start: float = 0.9
+    """The occlusion loss's covered share of each ray at step 0 when ``occlusion_warmup`` > 0."""
     distortion_weight: float = 0.0
     """Weight of mip-NeRF 360's distortion loss (Barron et al. 2022, sec. 3), on each ray's sampled interval
     normalised to [0, 1], averaged over the rays: it penalises a ray whose weight is split between a floater and
@@ -156,6 +167,10 @@ class RadianceModelConfig(ModelConfig):
             yield "occlusion_weight", f"must be >= 0, got {self.occlusion_weight}"
         if not 0 < self.occlusion_fraction <= 1:
             yield "occlusion_fraction", f"must be in (0, 1], got {self.occlusion_fraction}"
+        if not 0 <= self.occlusion_warmup <= 1:
+            yield "occlusion_warmup", f"must be in [0, 1] (a share of the run), got {self.occlusion_warmup}"
+        if not 0 < self.occlusion_fraction_start <= 1:
+            yield "occlusion_fraction_start", f"must be in (0, 1], got {self.occlusion_fraction_start}"
         if self.distortion_weight < 0:
             yield "distortion_weight", f"must be >= 0, got {self.distortion_weight}"
         if not 0 <= self.view_warmup <= 1:
@@ -199,6 +214,9 @@ class RadianceModel(Model):
         self._jitter_gen: torch.Generator | None = None
         self._notes: list[dict[str, str]] = []
         self._view_scale = 1.0  # set per step by before_step; a loaded model renders with the full direction
+        # the occlusion loss's share during its warm-up, set per step by before_step; None = the config's share (a
+        # loaded model, a model not driven by the trainer)
+        self._occlusion_fraction: float | None = None
 
     # ----------------------------------------------------------------------------------------------- schedule
     def set_generator(self, gen: torch.Generator) -> None:
@@ -222,6 +240,7 @@ class RadianceModel(Model):
     def before_step(self, step: int) -> list[str]:
         events: list[str] = []
         self._view_scale = self.view_scale(step)
+        self._occlusion_fraction = self.occlusion_fraction(step)
         occ = self.config.occupancy
         if step in occ.update_steps:
             events += self.update_occupancy(shrink=occ.shrink_box and not self.context.ndc and not self.occupancy.active,
@@ -238,6 +257,14 @@ class RadianceModel(Model):
         """The factor on the colour MLP's view direction at ``step`` (:attr:`RadianceModelConfig.view_warmup`)."""
         span = self.config.view_warmup * (self.context.max_steps - 1)
         return 1.0 if span <= 0 else min(1.0, step / span)
+
+    def occlusion_fraction(self, step: int) -> float:
+        """The occlusion loss's covered share of each ray at ``step`` (:attr:`RadianceModelConfig.occlusion_warmup`)."""
+        c = self.config
+        span = c.occlusion_warmup * (self.context.max_steps - 1)
+        if span <= 0 or step >= span:
+            return c.occlusion_fraction
+        return c.occlusion_fraction_start + (c.occlusion_fraction - c.occlusion_fraction_start) * step / span
 
     def samples_per_ray(self) -> int | None:
         return self._step_and_samples()[1]
@@ -345,7 +372,8 @@ class RadianceModel(Model):
         out = {"rgb": color, "accumulation": acc, "depth": depth, "_state": state,  # type: ignore[dict-item]
                "num_samples": valid.sum()}
         if self.config.occlusion_weight > 0:
-            front = t_min + self.config.occlusion_fraction * (t_max - t_min).clamp(min=0)
+            share = self.config.occlusion_fraction if self._occlusion_fraction is None else self._occlusion_fraction
+            front = t_min + share * (t_max - t_min).clamp(min=0)
             in_front = valid & (z < front[:, None])
             # per ray: the front samples' density over the ray's sample count (FreeNeRF's (1/K) sum_k m_k sigma_k)
             out["_occlusion"] = (sigma * in_front).sum(-1) / max(n_samples, 1)
@@ -443,7 +471,10 @@ class RadianceModel(Model):
                         "evaluation and rendering only: no later sample could reach the colour threshold"))
         if self.config.occlusion_weight > 0:
             out.append(("occlusion loss", f"weight {self.config.occlusion_weight:g} on the first "
-                                          f"{self.config.occlusion_fraction:.0%} of each ray",
+                                          f"{self.config.occlusion_fraction:.0%} of each ray"
+                                          + (f" (from {self.config.occlusion_fraction_start:.0%} over the first "
+                                             f"{self.config.occlusion_warmup:.0%} of the steps)"
+                                             if self.config.occlusion_warmup > 0 else ""),
                         "density in front of the cameras penalised (FreeNeRF)"))
         if self.config.distortion_weight > 0:
             out.append(("distortion loss", f"weight {self.config.distortion_weight:g}",

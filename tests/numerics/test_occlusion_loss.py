@@ -69,7 +69,33 @@ def test_occlusion_loss_off_by_default(make_model, batch_of):
 
 
 @pytest.mark.parametrize("field, value", [("occlusion_weight", -1.0), ("occlusion_fraction", 0.0),
-                                          ("occlusion_fraction", 1.5)])
+                                          ("occlusion_fraction", 1.5), ("occlusion_warmup", -0.1),
+                                          ("occlusion_warmup", 1.5), ("occlusion_fraction_start", 0.0)])
 def test_occlusion_settings_checked(make_model, field, value):
     cfg = dataclasses.replace(make_model().config, **{field: value})
     assert any(field.replace("_", "-") in p for p in config_problems(cfg)), list(config_problems(cfg))
+
+
+def test_occlusion_warmup_recedes_from_the_start_share(make_model, batch_of):
+    # max_steps = 10: a warm-up of 0.5 spans 4.5 steps; the share falls linearly from 0.5 to 0.1 over them
+    model = make_model()
+    model.config = dataclasses.replace(model.config, occlusion_weight=1.0, occlusion_fraction=0.1,
+                                       occlusion_warmup=0.5, occlusion_fraction_start=0.5)
+    assert [model.occlusion_fraction(s) for s in (0, 3, 4, 5, 9)] == pytest.approx(
+        [0.5, 0.5 - 0.4 * 3 / 4.5, 0.5 - 0.4 * 4 / 4.5, 0.1, 0.1])
+    model.config = dataclasses.replace(model.config, occlusion_warmup=0.0)
+    assert [model.occlusion_fraction(s) for s in (0, 5)] == [0.1, 0.1]  # off: FreeNeRF's fixed share
+
+
+def test_occlusion_warmup_moves_the_front_the_loss_sees(make_model, batch_of):
+    # the slab's back medium (x > -0.5, 2 * 0.5) lies behind the first 10 % of the rays; at step 0 of a warm-up
+    # from 60 % the front reaches x = 0.2 and covers x in [-0.5, 0.2) of it, at the warm-up's end the loss is 0
+    model = _slab_model(make_model, front=0.0, back=0.5, weight=1.0, fraction=0.1)
+    model.config = dataclasses.replace(model.config, occlusion_warmup=0.5, occlusion_fraction_start=0.6)
+    step, n = model._step_and_samples()
+    model.before_step(0)
+    out = model(_rays(batch_of), jitter=False)
+    assert torch.allclose(out["_occlusion"], torch.full((3,), 2 * 0.5 * (0.7 / step) / n), rtol=0.1)
+    model.before_step(5)
+    assert torch.equal(model(_rays(batch_of), jitter=False)["_occlusion"], torch.zeros(3))
+    assert any("from 60%" in c[1] for c in model.components() if c[0] == "occlusion loss")
