@@ -76,7 +76,7 @@ def test_occlusion_settings_checked(make_model, field, value):
     assert any(field.replace("_", "-") in p for p in config_problems(cfg)), list(config_problems(cfg))
 
 
-def test_occlusion_warmup_recedes_from_the_start_share(make_model, batch_of):
+def test_occlusion_warmup_recedes_from_the_start_share(make_model):
     # max_steps = 10: a warm-up of 0.5 spans 4.5 steps; the share falls linearly from 0.5 to 0.1 over them
     model = make_model()
     model.config = dataclasses.replace(model.config, occlusion_weight=1.0, occlusion_fraction=0.1,
