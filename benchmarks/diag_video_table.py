@@ -34,6 +34,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dirs", nargs="+", type=Path, help="output folders of diag_video.py")
     args = ap.parse_args()
+    missing = [str(d) for d in args.dirs if not (d / "summary.json").is_file()]
+    if missing:
+        ap.error(f"no summary.json (not an output folder of diag_video.py): {', '.join(missing)}")
     rows = [row(json.loads((d / "summary.json").read_text())) for d in args.dirs]
     print("| diagnostic | test PSNR | moving pixels | static pixels | static depth (median) | its std over time "
           "| training cameras |")

@@ -1,6 +1,9 @@
 """The table of video diagnostics (benchmarks/diag_video_table.py): one row per summary.json, and the correlation
 between the static pixels' PSNR and their depth."""
 
+import json
+import sys
+
 import pytest
 
 
@@ -23,3 +26,17 @@ def test_correlation_golden(load_benchmark):
     rows = [table.row(_summary(s, d)) for s, d in [(28.0, 2.0), (30.0, 4.0), (28.0, 4.0), (30.0, 2.0)]]
     assert table.static_depth_correlation(rows) == pytest.approx(0.0)  # hand-computed: the cross terms cancel
     assert table.static_depth_correlation(rows[:1]) is None
+
+
+def test_a_folder_without_summary_is_refused_by_name(load_benchmark, tmp_path, monkeypatch, capsys):
+    table = load_benchmark("diag_video_table")
+    good, bad = tmp_path / "run-a", tmp_path / "run-a.log"
+    good.mkdir()
+    (good / "summary.json").write_text(json.dumps(_summary(31.0, 4.5)))
+    bad.write_text("log")
+    monkeypatch.setattr(sys, "argv", ["diag_video_table.py", str(good), str(bad)])
+    with pytest.raises(SystemExit) as exc:
+        table.main()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "no summary.json" in err and str(bad) in err and "Traceback" not in err
