@@ -68,7 +68,10 @@ QUICK_HIGHPASS_LR_SCALE = 0.25
 #   times the weight raised DaReNeRF in all six video runs (kitchen +0.18 / +2.92 / +0.09, studio +0.25 / +0.19 /
 #   +0.33 dB at seeds 42 / 1 / 2; at 1x the domain made no difference). HexPlane was given the same two weights: ten
 #   times raised it on kitchen (-0.19 / +2.35 / +0.35) and lowered it on studio on average (-0.04 / -0.32 / +0.03),
-#   so its preset keeps the paper's (BENCHMARKS.md, "Video rigs: TV on the coefficient maps").
+#   so its preset keeps the paper's (BENCHMARKS.md, "Video rigs: TV on the coefficient maps"). One multiple for both
+#   axes: the temporal weight alone back at the paper's is higher on studio's fast motion (+0.36 +- 0.18 dB) and lower
+#   on kitchen's still wall (-0.85 +- 0.25 with the occlusion warm-up), so neither rig's choice is a default
+#   ("Video rigs: the temporal TV weight, both methods").
 # * LLFF: the baseline's weights (TensoRF's 1e-2 planes / 1e-3 lines; the lines are dense in both methods). On the
 #   shelf the coefficient maps raise DaReNeRF at every evaluation of all three seeds (+0.05 to +0.20 dB; +0.08 / +0.05
 #   / +0.08 at the end; DaReNeRF - TensoRF -0.06 +- 0.02 dB, from -0.13 +- 0.01), and ten times the weight lowers
