@@ -11,7 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import benchlib  # noqa: E402
 
 
 def row(summary: dict) -> dict[str, float]:
@@ -38,12 +42,11 @@ def main() -> None:
     if missing:
         ap.error(f"no summary.json (not an output folder of diag_video.py): {', '.join(missing)}")
     rows = [row(json.loads((d / "summary.json").read_text())) for d in args.dirs]
-    print("| diagnostic | test PSNR | moving pixels | static pixels | static depth (median) | its std over time "
-          "| training cameras |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for d, r in zip(args.dirs, rows):
-        print(f"| {d.name} | {r['test']:.2f} | {r['moving']:.2f} | {r['static']:.2f} | {r['depth']:.2f} "
-              f"| {r['depth_std']:.3f} | {r['train_min']:.2f}-{r['train_max']:.2f} |")
+    headers = ["diagnostic", "test PSNR", "moving pixels", "static pixels", "static depth (median)",
+               "its std over time", "training cameras"]
+    print(benchlib.markdown_table(headers, [
+        [d.name, f"{r['test']:.2f}", f"{r['moving']:.2f}", f"{r['static']:.2f}", f"{r['depth']:.2f}",
+         f"{r['depth_std']:.3f}", f"{r['train_min']:.2f}-{r['train_max']:.2f}"] for d, r in zip(args.dirs, rows)]))
     r = static_depth_correlation(rows)
     if r is not None:
         print(f"\nPearson r (static pixels' PSNR, median depth) over {len(rows)} diagnostics: {r:.2f}")

@@ -171,6 +171,8 @@ class RadianceModelConfig(ModelConfig):
             yield "occlusion_warmup", f"must be in [0, 1] (a share of the run), got {self.occlusion_warmup}"
         if not 0 < self.occlusion_fraction_start <= 1:
             yield "occlusion_fraction_start", f"must be in (0, 1], got {self.occlusion_fraction_start}"
+        if self.occlusion_warmup > 0 and self.occlusion_weight <= 0:
+            yield "occlusion_warmup", "needs occlusion-weight > 0 (the occlusion loss it warms up is off)"
         if self.distortion_weight < 0:
             yield "distortion_weight", f"must be >= 0, got {self.distortion_weight}"
         if not 0 <= self.view_warmup <= 1:

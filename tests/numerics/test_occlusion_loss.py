@@ -99,3 +99,11 @@ def test_occlusion_warmup_moves_the_front_the_loss_sees(make_model, batch_of):
     model.before_step(5)
     assert torch.equal(model(_rays(batch_of), jitter=False)["_occlusion"], torch.zeros(3))
     assert any("from 60%" in c[1] for c in model.components() if c[0] == "occlusion loss")
+
+
+def test_occlusion_warmup_needs_the_occlusion_loss(make_model):
+    # a warm-up of a loss that is off would change nothing: refused by name, accepted once the loss is on
+    cfg = dataclasses.replace(make_model().config, occlusion_weight=0.0, occlusion_warmup=0.2)
+    assert [p for p in config_problems(cfg) if "occlusion-warmup" in p], list(config_problems(cfg))
+    cfg = dataclasses.replace(cfg, occlusion_weight=0.01)
+    assert not [p for p in config_problems(cfg) if "occlusion" in p], list(config_problems(cfg))
