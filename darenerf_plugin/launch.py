@@ -50,7 +50,16 @@ def detect_dataparser(data: Path, name: str | None) -> tuple[str, registry.DataP
                 return pname, spec
         except Exception as exc:  # a plugin's detector must not break detection for the others
             warnings.warn(f"dataparser {pname!r} detector failed on {data}: {exc}", registry.PluginWarning)
-    raise ConfigError(f"{data}: no registered dataparser recognises this folder "
+    hints = []
+    for pname, spec in sorted(parsers.items(), key=lambda kv: -kv[1].priority):
+        try:
+            hint = spec.near_miss(data) if spec.near_miss is not None else None
+        except Exception:  # a plugin's hint must not hide the error itself
+            hint = None
+        if hint:
+            hints.append(f"{hint} ({pname})")
+    why = f"; it holds {'; '.join(hints)}" if hints else ""
+    raise ConfigError(f"{data}: no registered dataparser recognises this folder{why} "
                       f"(registered: {', '.join(sorted(parsers))}); name one with --format")
 
 

@@ -78,12 +78,16 @@ class DataParserSpecification:
             parser when none is named. Never decides from the folder's name.
         priority: detection order, higher first (a Plenoptic folder also holds a poses_bounds.npy, so the video
             parser must be asked before the LLFF one).
+        near_miss: optional ``(folder) -> str | None``, asked only when no detector accepts the folder: what the
+            folder has of this format and the file it lacks (e.g. "camNN.mp4 videos but no poses_bounds.npy"), so
+            that the error says which file is missing rather than only that no format matched.
     """
 
     config: type
     description: str
     detect: Callable[[Any], bool]
     priority: int = 0
+    near_miss: Callable[[Any], str | None] | None = None
 
 
 @functools.lru_cache(maxsize=None)

@@ -156,9 +156,18 @@ def detect(folder: Path) -> bool:
     return (Path(folder) / "transforms_train.json").is_file()
 
 
+def near_miss(folder: Path) -> str | None:
+    """Other splits' transforms_*.json without the training split's."""
+    others = sorted(p.name for p in Path(folder).glob("transforms_*.json") if p.is_file())
+    if others:
+        return f"{', '.join(others)} but no transforms_train.json"
+    return None
+
+
 blender_dataparser = DataParserSpecification(
     config=BlenderDataParserConfig,
     description="NeRF-synthetic and D-NeRF (transforms_*.json with optional per-frame time)",
     detect=detect,
     priority=10,
+    near_miss=near_miss,
 )

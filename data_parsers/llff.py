@@ -327,11 +327,20 @@ def detect(folder: Path) -> bool:
     return (folder / "poses_bounds.npy").is_file() or any((model / f"cameras.{e}").is_file() for e in ("bin", "txt"))
 
 
+def near_miss(folder: Path) -> str | None:
+    """An images/ folder without poses: neither poses_bounds.npy nor a COLMAP model."""
+    folder = Path(folder)
+    if (folder / "images").is_dir() and not detect(folder):
+        return "images/ but neither poses_bounds.npy nor a COLMAP model in sparse/0 (darenerf-process makes one)"
+    return None
+
+
 llff_dataparser = DataParserSpecification(
     config=LLFFDataParserConfig,
     description="LLFF forward-facing captures (images/ + COLMAP sparse/0 or poses_bounds.npy), NDC rays",
     detect=detect,
     priority=20,
+    near_miss=near_miss,
 )
 
 

@@ -119,7 +119,7 @@ def _frame_value(meta: dict, frame: dict, key: str, path: Path, where: str, defa
         return _finite_number(frame[key], path, f"{where}.{key}")
     if default is not None:
         return default
-    raise DataError(path, f"{where}.{key}", f"missing (needed at the top level or on every frame)")
+    raise DataError(path, f"{where}.{key}", "missing (needed at the top level or on every frame)")
 
 
 @builds(NerfstudioDataParserConfig)
@@ -474,11 +474,19 @@ def detect(folder: Path) -> bool:
     return any(key in meta for key in _NERFSTUDIO_KEYS)
 
 
+def near_miss(folder: Path) -> str | None:
+    """A transforms.json that is not a nerfstudio one (no frames, no camera intrinsics)."""
+    if (Path(folder) / "transforms.json").is_file() and not detect(folder):
+        return "transforms.json without frames or camera intrinsics"
+    return None
+
+
 nerfstudio_dataparser = DataParserSpecification(
     config=NerfstudioDataParserConfig,
     description="nerfstudio transforms.json (ns-process-data / darenerf-process), optional per-frame time",
     detect=detect,
     priority=15,  # after LLFF: a darenerf-process folder holds both forms, LLFF's gives NDC rays
+    near_miss=near_miss,
 )
 
 

@@ -270,9 +270,19 @@ def detect(folder: Path) -> bool:
     return any(VIDEO_PATTERN.match(p.name) for p in folder.iterdir() if p.is_file())
 
 
+def near_miss(folder: Path) -> str | None:
+    """camNN.mp4 videos without the poses_bounds.npy that places them."""
+    folder = Path(folder)
+    videos = sorted(p.name for p in folder.iterdir() if p.is_file() and VIDEO_PATTERN.match(p.name))
+    if videos and not (folder / "poses_bounds.npy").is_file():
+        return f"{len(videos)} camNN.mp4 video(s) but no poses_bounds.npy"
+    return None
+
+
 plenoptic_dataparser = DataParserSpecification(
     config=PlenopticDataParserConfig,
     description="Plenoptic / Neural 3D Video (camNN.mp4 + poses_bounds.npy): uint8 memmap frame cache, NDC rays",
     detect=detect,
     priority=30,
+    near_miss=near_miss,
 )

@@ -55,6 +55,12 @@ def _resize_image(scene):
     iio.imwrite(scene / "train" / "r_3.png", np.zeros((8, 16, 4), np.uint8))
 
 
+def _first_image_small(scene):
+    import imageio.v3 as iio
+
+    iio.imwrite(scene / "train" / "r_0.png", np.zeros((8, 16, 4), np.uint8))
+
+
 def _rgb_image(scene):
     import imageio.v3 as iio
 
@@ -96,8 +102,13 @@ CASES = [
      "[frames[1].transform_matrix]: not a rigid motion"),
     ("matrix_reflection", lambda s: _edit_json(s, "train", _reflect), "[frames[2].transform_matrix]: not a rigid motion"),
     ("matrix_nan", lambda s: _edit_json(s, "train", _nan_matrix), "[frames[0].transform_matrix]: holds NaN"),
-    ("mixed_image_sizes", _resize_image, "image is 16x8 but r_0.png is 16x16"),
-    ("mixed_alpha", _rgb_image, "r_2.png"),
+    ("mixed_image_sizes", _resize_image, "train/r_3.png [transforms_train.json frames[3]]: image is 16x8 but 5 of "
+     "the 6 images (e.g. r_0.png) are 16x16"),
+    # the odd image is named against the majority, also when it is the first one
+    ("first_image_odd_size", _first_image_small, "train/r_0.png [transforms_train.json frames[0]]: image is 16x8 "
+     "but 5 of the 6 images (e.g. r_1.png) are 16x16"),
+    ("mixed_alpha", _rgb_image, "r_2.png [transforms_train.json frames[2]]: image has 3 channels but 5 of the 6 "
+     "images (e.g. r_0.png) have an alpha channel"),
     ("corrupt_image", lambda s: (s / "train" / "r_5.png").write_bytes(b"not a png at all"), "r_5.png"),
     ("truncated_image", _truncate_png, "r_4.png"),
 ]
@@ -143,6 +154,23 @@ def test_folder_in_no_known_format(tmp_path, capsys):
     (tmp_path / "data" / "notes.txt").write_text("hello")
     _expect_clean_failure(capsys, ["darenerf", "--data", str(tmp_path / "data"), "--output-dir", str(tmp_path / "o")],
                           "no registered dataparser recognises this folder", tmp_path / "o")
+
+
+@pytest.mark.parametrize("files,needle", [
+    (["cam00.mp4", "cam01.mp4"], "it holds 2 camNN.mp4 video(s) but no poses_bounds.npy (plenoptic)"),
+    (["transforms_test.json", "transforms_val.json"],
+     "it holds transforms_test.json, transforms_val.json but no transforms_train.json (blender)"),
+    (["images/a.png"], "images/ but neither poses_bounds.npy nor a COLMAP model in sparse/0 (darenerf-process makes one) (llff)"),
+    (["transforms.json"], "it holds transforms.json without frames or camera intrinsics (nerfstudio)"),
+], ids=["videos_without_poses", "blender_without_train_split", "images_without_poses", "foreign_transforms"])
+def test_folder_missing_one_file_says_which(files, needle, tmp_path, capsys):
+    """A folder that has part of a format gets the missing file named, not only "no format matched"."""
+    data = tmp_path / "data"
+    for name in files:
+        (data / name).parent.mkdir(parents=True, exist_ok=True)
+        (data / name).write_text("{}")
+    _expect_clean_failure(capsys, ["darenerf", "--data", str(data), "--output-dir", str(tmp_path / "o")],
+                          needle, tmp_path / "o")
 
 
 def test_bad_flag_value(static_scene, tmp_path, capsys):

@@ -44,15 +44,26 @@ def image_header(path: Path, field: str) -> tuple[int, int, int]:
 
 def common_image_header(files: list[Path], fields: list[str]) -> tuple[int, int, int]:
     """(width, height, channels) shared by every image of a split: one that differs in size, or in having alpha,
-    is a DataError naming it and the first image (every format's images are batched at one size)."""
-    w0, h0, channels = image_header(files[0], fields[0])
-    for file, field in zip(files[1:], fields[1:]):
-        w, h, c = image_header(file, field)
-        if (w, h) != (w0, h0):
-            raise DataError(file, field, f"image is {w}x{h} but {files[0].name} is {w0}x{h0}")
-        if (c == 4) != (channels == 4):
-            raise DataError(file, field, f"image has {c} channels but {files[0].name} has {channels}")
-    return w0, h0, channels
+    is a DataError naming it and what the split's other images have (every format's images are batched at one
+    size). The odd image is the one against the majority, not against the first: a split whose first image is the
+    odd one names that image, not the second."""
+    from collections import Counter
+
+    headers = [image_header(file, field) for file, field in zip(files, fields)]
+    for what, key in (("size", lambda h: h[:2]), ("alpha", lambda h: h[2] == 4)):
+        counts = Counter(key(h) for h in headers)
+        if len(counts) == 1:
+            continue
+        common, n_common = counts.most_common(1)[0]
+        i = next(i for i, h in enumerate(headers) if key(h) != common)
+        example = files[next(j for j, h in enumerate(headers) if key(h) == common)].name
+        w, h, c = headers[i]
+        others = f"{n_common} of the {len(files)} images (e.g. {example})"
+        if what == "size":
+            raise DataError(files[i], fields[i], f"image is {w}x{h} but {others} are {common[0]}x{common[1]}")
+        have = "have an alpha channel" if common else "have no alpha channel"
+        raise DataError(files[i], fields[i], f"image has {c} channels but {others} {have}")
+    return headers[0]
 
 
 def read_json_object(path: Path) -> dict:
