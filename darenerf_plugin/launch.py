@@ -131,8 +131,9 @@ def build_config(method: str, argv: list[str]) -> TrainConfig:
         if scene.kind not in spec.scene_kinds:
             alt = spec.alternatives.get(scene.kind)
             hint = f"; use {alt}" if alt else ""
+            why = f" ({scene.kind_why})" if scene.kind_why else ""
             raise MethodSceneMismatch(f"{method} trains {'/'.join(spec.scene_kinds)} scenes but {data} is a "
-                                      f"{scene.kind} scene{hint}")
+                                      f"{scene.kind} scene{why}{hint}")
     else:
         data, parser_cfg, scene = Path("."), None, default_scene_info(spec.scene_kinds[-1])
     cfg = spec.make_config(preset, scene)

@@ -181,6 +181,34 @@ def check_splits(train: DataparserOutputs, other: DataparserOutputs) -> None:
                       "views, not novel views", RunWarning, stacklevel=2)
 
 
+def single_time(train: DataparserOutputs) -> float | None:
+    """The one time every training image has, when the training split has times but only one distinct value (a
+    D-NeRF JSON whose frames all say 0, a video of one frame): such a scene is still, and trains as a static one."""
+    t = train.cameras.times
+    if t is None or int(torch.unique(t).numel()) > 1:
+        return None
+    return float(t[0])
+
+
+def drop_single_time(train: DataparserOutputs, *others: DataparserOutputs) -> str | None:
+    """Remove the times of a still scene (:func:`single_time`) from the training split and ``others``, so that no
+    time planes are built for one instant (the data decides what is simulated); returns why ("all N training
+    images have time t"), for components.json and errors, or None when the scene has no times or several. An evaluation split with other times is warned about: one
+    training instant cannot predict them, and its images are scored against the still scene."""
+    value = single_time(train)
+    if value is None:
+        return None
+    for other in others:
+        t = other.cameras.times
+        if t is not None and bool((t != value).any()):
+            warnings.warn(f"{other.source or other.split}: the {other.split} split has times other than the training "
+                          f"split's one time {value:g}: the scene trains as a static one and those images are "
+                          "scored against it", RunWarning, stacklevel=2)
+    for out in (train, *others):
+        out.cameras = dataclasses.replace(out.cameras, times=None)
+    return f"all {len(train.images)} training images have time {value:g}"
+
+
 def same_image_files(a: DataparserOutputs, b: DataparserOutputs) -> bool:
     """Both splits are read from the same set of image files (formats whose images are not files: False)."""
     files_a, files_b = getattr(a.images, "paths", None), getattr(b.images, "paths", None)
@@ -208,6 +236,7 @@ class DataParser(abc.ABC):
     def scene_info(self) -> SceneInfo:
         """Properties of the training split that decide which components a run builds."""
         out = self.get_outputs("train")
+        still = drop_single_time(out)
         box = out.scene_box.tolist()
         return SceneInfo(
             family=out.family,
@@ -220,4 +249,5 @@ class DataParser(abc.ABC):
             scene_box=(tuple(box[0]), tuple(box[1])),
             near=out.near,
             far=out.far,
+            kind_why=still or "",
         )

@@ -21,6 +21,8 @@ class SceneInfo:
         scene_box: ((xmin, ymin, zmin), (xmax, ymax, zmax)) in world (or NDC) units.
         near: near bound of ray sampling.
         far: far bound of ray sampling.
+        kind_why: why the scene is of its kind when its files alone would suggest the other one (a still scene
+            whose images all carry one time), for the errors and notes that name the kind; "" otherwise.
     """
 
     family: str
@@ -33,6 +35,7 @@ class SceneInfo:
     scene_box: tuple[tuple[float, float, float], tuple[float, float, float]]
     near: float
     far: float
+    kind_why: str = ""
 
     @property
     def kind(self) -> str:

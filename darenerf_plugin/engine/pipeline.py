@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from darenerf_plugin.data.datamanager import DataManager
-from darenerf_plugin.data.dataparser import DataParser, check_splits
+from darenerf_plugin.data.dataparser import DataParser, check_splits, drop_single_time
 from darenerf_plugin.engine.train_config import TrainConfig
 from darenerf_plugin.errors import ConfigError
 from darenerf_plugin.kernels import native
@@ -50,6 +50,7 @@ class Pipeline:
         self.parser: DataParser = config.dataparser.setup()
         self.train = self.parser.get_outputs("train")
         self.test = self.parser.get_outputs("test")
+        self.single_time_why = drop_single_time(self.train, self.test)
         check_splits(self.train, self.test)
         if training:
             # decode now: a corrupt image of any split fails before anything is written (a broken test image
@@ -84,6 +85,9 @@ class Pipeline:
         if cameras:  # video: frame and weight caches live outside the dataset
             comps.append(Component("cache", str(cameras[0].path.parent.parent),
                                    "frame and importance-weight caches (--dataparser.cache-root moves them)"))
+        if self.single_time_why:
+            comps.append(Component("times", "none", f"{self.single_time_why}: a still scene, trained as a static "
+                                   "one (no time planes)"))
         comps += [Component(*note) for note in self.model.components()]
         comps += [Component(*note) for note in self.datamanager.notes]
         world_box = self.train.metadata.get("world_box")

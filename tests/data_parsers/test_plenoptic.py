@@ -392,3 +392,11 @@ def test_a_still_of_the_rig_is_an_llff_scene_of_that_frame(video_master, tmp_pat
         np.testing.assert_array_equal(train.images.image(i), decoded(videos[k])[5])
     assert not np.array_equal(decoded(videos[1])[5], decoded(videos[1])[0])  # the frame index matters
     np.testing.assert_array_equal(np.load(out / "poses_bounds.npy"), rig_rows(4))
+
+
+def test_one_frame_is_a_still_scene(video_scene, tmp_path):
+    """max_frames 1: every image has time 0, so the rig trains as a static forward-facing scene (no time planes)."""
+    info = config(video_scene, tmp_path, max_frames=1).setup().scene_info()
+    assert (info.dynamic, info.num_times, info.forward_facing) == (False, 1, True)
+    assert info.kind_why == "all 3 training images have time 0"
+    assert config(video_scene, tmp_path, max_frames=2).setup().scene_info().dynamic
