@@ -427,9 +427,11 @@ class NerfstudioDataParser(DataParser):
             return name if all(k in meta for k in keys) else f"frames[{{i}}].{name}"
 
         box = {"aabb-scale": "aabb_scale", "points": "ply_file_path", "scene-scale": "scene_scale"}
+        top = [k for k in DISTORTION_KEYS if k in meta]
+        lens = "/".join(top) if top else "frames[{i}].distortion (k1, k2, k3, k4, p1, p2)"
         return {"c2w": "frames[{i}].transform_matrix", "focal": per_frame("fl_x", "fl_y"),
                 "principal_point": per_frame("cx", "cy"), "times": "frames[{i}].time", "near_far": "near/far",
-                "scene_box": box[self._box_mode()]}
+                "scene_box": box[self._box_mode()], "distortion": lens}
 
 
 def _warn_shadowed_frame_values(meta: dict, entries: list[tuple[Path, int, dict]], path: Path) -> None:

@@ -90,6 +90,7 @@ class DataparserOutputs:
         """(file, field) of the dataset that holds ``key`` (for camera i), for an error that names them."""
         default = {"c2w": "camera {i} pose", "focal": "camera {i} focal length",
                    "principal_point": "camera {i} principal point", "times": "camera {i} time",
+                   "distortion": "camera {i} distortion",
                    "near_far": "near/far", "scene_box": "scene box"}[key]
         name = self.field_names.get(key, default)
         src = self.source or (Path(self.image_names[i]) if i is not None else Path(self.split))
@@ -127,6 +128,8 @@ class DataparserOutputs:
             if i is not None:
                 path, name = self.where(key, i)
                 raise DataError(path, name, f"{problem} (image {self.image_names[i]})")
+        if cams.distortion is not None:
+            self._check_distortion()
         box = self.scene_box
         if not bool(torch.isfinite(box).all()) or not bool((box[0] < box[1]).all()):
             raise DataError(*self.where("scene_box"), f"gives a scene box {box.tolist()} that is not finite with "
@@ -138,6 +141,26 @@ class DataparserOutputs:
         if self.ndc_box is not None and not (bool(torch.isfinite(self.ndc_box).all())
                                              and bool((self.ndc_box[0] < self.ndc_box[1]).all())):
             raise DataError(*self.where("scene_box"), f"NDC box {self.ndc_box.tolist()} needs finite min < max")
+
+    def _check_distortion(self) -> None:
+        """A lens model the ray generator cannot invert inside the image is refused: its rays near the border
+        would not pass through their pixels (see :func:`~darenerf_plugin.kernels.rays.undistortion_error_px`).
+        One pixel of round trip is the bound: a calibration from COLMAP or OpenCV inverts to < 1e-3 px."""
+        from darenerf_plugin.kernels.rays import undistortion_error_px
+
+        cams = self.cameras
+        err = undistortion_error_px(cams.fx, cams.fy, cams.cx, cams.cy, cams.width, cams.height, cams.distortion,
+                                    cams.fisheye)
+        bad = (err > MAX_UNDISTORTION_ERROR_PX).nonzero()
+        if len(bad):
+            i = int(bad[0, 0])
+            fish = cams.fisheye is not None and bool(cams.fisheye[i])
+            names = ("k1", "k2", "k3", "k4") if fish else ("k1", "k2", "p1", "p2")
+            vals = ", ".join(f"{k}={float(v):.4g}" for k, v in zip(names, cams.distortion[i]))
+            path, name = self.where("distortion", i)
+            raise DataError(path, name, f"the lens distortion ({vals}) cannot be inverted over the image: a border "
+                                        f"pixel's ray comes back {float(err[i]):.3g} px off its pixel (image "
+                                        f"{self.image_names[i]}; a real calibration inverts to < 0.001 px)")
 
     @property
     def dynamic(self) -> bool:
@@ -157,6 +180,9 @@ class DataParserConfig(InstantiateConfig):
     data: tyro.conf.Suppress[Path] = Path(".")
     """Dataset folder (always set from the run's --data)."""
 
+
+MAX_UNDISTORTION_ERROR_PX = 1.0
+"""Round trip (undistort, then distort) of a border pixel beyond which a lens model is refused as not invertible."""
 
 HALF_TAN_179 = 0.5 * math.tan(math.radians(0.5))
 """focal / image size below which the field of view across the image reaches 179 degrees: 2 atan(size / (2 f))."""

@@ -23,6 +23,7 @@ from darenerf_plugin.errors import DataError
 
 
 POSE_FIELDS = {"c2w": "pose", "focal": "focal length", "principal_point": "principal point",
+               "distortion": "camera params (distortion)",
                "near_far": "near/far bounds", "scene_box": "near/far bounds (scene box after bd_factor scaling)"}
 """How LLFF-style captures (poses_bounds.npy or a COLMAP model) name the quantities that
 :meth:`~darenerf_plugin.data.dataparser.DataparserOutputs.check` refuses (the error also names the image)."""

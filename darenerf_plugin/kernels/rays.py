@@ -14,6 +14,12 @@ def undistort_points(
     mild distortion of photographs (|k1| r^2 well below 1); 20 iterations give < 1e-7 px residuals there.
     As in OpenCV (undistortPoints regression 14583), a point whose iterate reaches a non-positive (or non-finite)
     radial factor has no inverse there: it keeps its distorted coordinates instead of dividing by zero (NaN).
+
+    Strong barrel distortion (a wide-angle lens, e.g. k1 = -0.35, k2 = 0.12 at a normalised corner radius of 1.4)
+    is invertible, but there the fixed-point map is not a contraction and its iterate oscillates hundreds of pixels
+    off. Newton's method on the same equations, started at the distorted point, converges there; each point keeps
+    whichever of the two answers distorts back closer to it (Newton's only where its radial factor stays positive),
+    so photographic distortion and points without an inverse are answered as before.
     """
     k1, k2, p1, p2 = dist.unbind(-1)
     x, y = xd.clone(), yd.clone()
@@ -27,7 +33,32 @@ def undistort_points(
         dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         x = torch.where(ok, (xd - dx) / radial, xd)
         y = torch.where(ok, (yd - dy) / radial, yd)
-    return x, y
+
+    def residual(u: Tensor, v: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        r2 = u * u + v * v
+        radial = 1 + k1 * r2 + k2 * r2 * r2
+        fx = u * radial + 2 * p1 * u * v + p2 * (r2 + 2 * u * u) - xd
+        fy = v * radial + p1 * (r2 + 2 * v * v) + 2 * p2 * u * v - yd
+        return fx, fy, radial
+
+    nx, ny = xd.clone(), yd.clone()
+    for _ in range(iterations):
+        fx, fy, radial = residual(nx, ny)
+        g = 2 * (k1 + 2 * k2 * (nx * nx + ny * ny))  # d radial / d(u, v) = g * (u, v)
+        j11 = radial + g * nx * nx + 2 * p1 * ny + 6 * p2 * nx
+        j12 = g * nx * ny + 2 * p1 * nx + 2 * p2 * ny
+        j21 = g * nx * ny + 2 * p1 * nx + 2 * p2 * ny
+        j22 = radial + g * ny * ny + 6 * p1 * ny + 2 * p2 * nx
+        det = j11 * j22 - j12 * j21
+        step = torch.isfinite(det) & (det.abs() > 1e-12)
+        det = torch.where(step, det, torch.ones_like(det))
+        nx = torch.where(step, nx - (j22 * fx - j12 * fy) / det, nx)
+        ny = torch.where(step, ny - (j11 * fy - j21 * fx) / det, ny)
+    fpx, fpy, _ = residual(x, y)
+    nfx, nfy, nradial = residual(nx, ny)
+    newton = (torch.isfinite(nfx) & torch.isfinite(nfy) & (nradial > 0)
+              & (nfx * nfx + nfy * nfy < torch.nan_to_num(fpx * fpx + fpy * fpy, nan=float("inf"))))
+    return torch.where(newton, nx, x), torch.where(newton, ny, y)
 
 
 def fisheye_angles(
@@ -54,6 +85,59 @@ def fisheye_angles(
                             theta).clamp(0, torch.pi)
     s = torch.where(rd > 1e-12, torch.sin(theta) / rd.clamp(min=1e-12), torch.ones_like(rd))
     return xd * s, yd * s, torch.cos(theta)
+
+
+def undistortion_error_px(
+    fx: Float[Tensor, " n"],
+    fy: Float[Tensor, " n"],
+    cx: Float[Tensor, " n"],
+    cy: Float[Tensor, " n"],
+    width: Tensor,
+    height: Tensor,
+    distortion: Float[Tensor, "n 4"],
+    fisheye: Bool[Tensor, " n"] | None = None,
+    per_edge: int = 16,
+) -> Float[Tensor, " n"]:
+    """Per camera, the largest round-trip error in pixels of the ray generator's undistortion over the image border
+    (where distortion is strongest): each border pixel centre is undistorted as :func:`pixel_rays` does, then
+    distorted again by the forward model (OpenCV's radial-tangential, or its fisheye model), and compared.
+
+    A photograph's calibration inverts to well below 1e-3 px; a model that the fixed-point (or Newton) iteration
+    cannot invert inside the image (a radial factor that reaches 0, coefficients orders of magnitude off) comes back
+    pixels to thousands of pixels away, and every ray near that border would point elsewhere than its pixel.
+    """
+    n = fx.shape[0]
+    s = torch.linspace(0.0, 1.0, per_edge, dtype=torch.float64)
+    w, h = width.to(torch.float64)[:, None], height.to(torch.float64)[:, None]
+    # border pixel centres: top and bottom rows, left and right columns
+    u = torch.cat([0.5 + s * (w - 1), 0.5 + s * (w - 1), 0.5 + 0 * s * w, (w - 0.5) + 0 * s], dim=1)
+    v = torch.cat([0.5 + 0 * s * h, (h - 0.5) + 0 * s, 0.5 + s * (h - 1), 0.5 + s * (h - 1)], dim=1)
+    f64 = lambda t: t.to(torch.float64)[:, None].expand_as(u)  # noqa: E731
+    fx_, fy_, cx_, cy_ = f64(fx), f64(fy), f64(cx), f64(cy)
+    xd, yd = (u - cx_) / fx_, (v - cy_) / fy_
+    dist = distortion.to(torch.float64)[:, None, :].expand(n, u.shape[1], 4)
+    flat = lambda t: t.reshape(-1)  # noqa: E731
+    # the perspective model for every camera, then the fisheye model where a camera is one (as pixel_rays does)
+    x, y = undistort_points(flat(xd), flat(yd), dist.reshape(-1, 4))
+    k1, k2, p1, p2 = dist.reshape(-1, 4).unbind(-1)
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 * r2
+    ex = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - flat(xd)
+    ey = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - flat(yd)
+    if fisheye is not None and bool(fisheye.any()):
+        X, Y, Z = fisheye_angles(flat(xd), flat(yd), dist.reshape(-1, 4))
+        q1, q2, q3, q4 = dist.reshape(-1, 4).unbind(-1)
+        rho = torch.sqrt(X * X + Y * Y)
+        theta = torch.atan2(rho, Z)
+        t2 = theta * theta
+        theta_d = theta * (1 + t2 * (q1 + t2 * (q2 + t2 * (q3 + t2 * q4))))
+        scale = torch.where(rho > 1e-12, theta_d / rho.clamp(min=1e-12), torch.ones_like(rho))
+        fish = fisheye[:, None].expand_as(u).reshape(-1)
+        ex = torch.where(fish, X * scale - flat(xd), ex)
+        ey = torch.where(fish, Y * scale - flat(yd), ey)
+    err = torch.sqrt((ex * flat(fx_)) ** 2 + (ey * flat(fy_)) ** 2)
+    err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
+    return err.reshape(n, -1).amax(dim=1)
 
 
 def pixel_rays(

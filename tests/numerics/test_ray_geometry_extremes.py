@@ -269,6 +269,25 @@ def test_undistortion_at_the_image_corners_converges(k1, k2):
         torch.testing.assert_close(yu, y, rtol=0, atol=tol)
 
 
+def test_strong_barrel_distortion_is_inverted_where_the_fixed_point_iteration_oscillates():
+    """A wide-angle lens (k1 = -0.35, k2 = 0.12): r (1 + k1 r^2 + k2 r^4) is monotonic, so every point has its one
+    inverse, but at undistorted radii near 1.6 (the corners of a 1920 x 1080 image at fx = 800) OpenCV's
+    fixed-point map is no contraction: its iterate was 0.45 off (360 px) after 20 iterations. Newton's method on the
+    same equations reaches it."""
+    k1, k2, p1, p2 = -0.35, 0.12, 1e-3, -5e-4
+    for dtype in (torch.float32, torch.float64):
+        x = torch.tensor([1.4, 1.3, -1.4, 1.5, 0.2], dtype=dtype)
+        y = torch.tensor([0.79, 0.7, -0.79, 0.3, -0.1], dtype=dtype)
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 * r2
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        xu, yu = undistort_points(xd, yd, torch.tensor([[k1, k2, p1, p2]], dtype=dtype).expand(len(x), 4))
+        tol = 1e-5 if dtype == torch.float32 else 1e-9
+        torch.testing.assert_close(xu, x, rtol=0, atol=tol)
+        torch.testing.assert_close(yu, y, rtol=0, atol=tol)
+
+
 @pytest.mark.parametrize("k1,k2", [(-0.5, 0.1), (0.5, 0.2), (-1.0, 0.0)])
 def test_undistortion_beyond_its_convergence_range_stays_finite(k1, k2):
     """Fisheye-strength distortion never yields inf / NaN undistorted points or ray directions.

@@ -153,3 +153,40 @@ def test_one_far_camera_under_auto_scale_is_a_warning_naming_its_frame(static_sc
     lines = [str(w.message) for w in caught if "farther from the cameras" in str(w.message)]
     assert len(lines) == 1 and lines[0].startswith(f"{ns / 'transforms.json'} [frames[2].transform_matrix]: this "
                                                    "camera is "), lines
+
+
+def test_a_lens_model_that_cannot_be_inverted_is_named_and_writes_nothing(ns_scene, tmp_path, cli):
+    """k1 = -10 on a 40-degree camera: r (1 - 10 r^2) peaks at a distorted radius of 0.12, so the border pixels
+    (normalised radii 0.35 to 0.49) have no undistorted point and their rays would point anywhere. One line naming
+    transforms.json, the coefficient and how far off the round trip is."""
+    _edit(ns_scene, lambda m: m.update(camera_model="OPENCV", k1=-10.0))
+    out = tmp_path / "run"
+    code, _, err = cli(train, "darenerf-train", ["tensorf", "--data", ns_scene, "--output-dir", out, *MICRO,
+                                                 "--max-steps", "1"])
+    assert_one_line_error(code, err, "darenerf-train", f"{ns_scene / 'transforms.json'} [k1]: the lens distortion "
+                          "(k1=-10, k2=0, p1=0, p2=0) cannot be inverted over the image", "px off its pixel")
+    assert tree(out) == []
+
+
+@pytest.mark.parametrize(("model", "coefficients", "ok"), [
+    ("OPENCV", {"k1": -0.35, "k2": 0.12}, True),  # strong barrel: the fixed-point iteration alone is 400 px off
+    ("OPENCV", {"k1": -1.5}, False),  # 1 - 1.5 r^2 reaches 0 inside the image
+    ("OPENCV_FISHEYE", {"k1": 0.05, "k2": -0.01, "k3": 0.002}, True),
+    ("OPENCV_FISHEYE", {"k1": -0.5}, False),  # theta (1 - 0.5 theta^2) peaks at 0.54: no inverse beyond
+])
+def test_lens_models_are_accepted_exactly_when_invertible(ns_scene, model, coefficients, ok):
+    """A wide image (normalised corner radius 1.38, 1920 x 1080 pixels at fx = 800): real wide-angle calibrations
+    load, models without an inverse inside the image are refused by name."""
+    def change(m):
+        m.update(camera_model=model, w=1920, h=1080, fl_x=800.0, fl_y=800.0, cx=960.0, cy=540.0, **coefficients)
+    _edit(ns_scene, change)
+    for f in ns_scene.rglob("*.png"):  # images of the size the cameras say
+        import imageio.v3 as iio
+
+        iio.imwrite(f, np.zeros((1080, 1920, 4), np.uint8))
+    parser = NerfstudioDataParserConfig(data=ns_scene).setup()
+    if ok:
+        assert parser.get_outputs("train").cameras.distortion is not None
+    else:
+        with pytest.raises(DataError, match=r"cannot be inverted over the image"):
+            parser.get_outputs("train")
