@@ -183,11 +183,16 @@ class PlenopticDataParser(DataParser):
                                                          f"{longest.frames} frames")
         count = available if c.max_frames == 0 else min(c.max_frames, available)
         end = c.frame_start + count
-        for v in videos:
-            if v.frames < end:
-                raise DataError(v.path, f"frame {v.frames}", f"video has {v.frames} frames but "
-                                                             f"{longest.path.name} has {longest.frames}; frames "
-                                                             f"{c.frame_start}..{end - 1} are needed")
+        shortest = min(videos, key=lambda v: v.frames)
+        if shortest.frames < end:
+            # the frames every camera has are a valid run; say which option takes them
+            common = shortest.frames - c.frame_start
+            fix = (f" (--dataparser.max-frames {common} uses the {common} that every camera has)" if common >= 1
+                   else "")
+            raise DataError(shortest.path, f"frame {shortest.frames}",
+                            f"video has {shortest.frames} frame{'s' if shortest.frames != 1 else ''} but "
+                            f"{longest.path.name} has {longest.frames}; frames {c.frame_start}..{end - 1} are "
+                            f"needed{fix}")
 
         factor = c.downscale or max(1, -(-first.width // c.auto_max_width))
         hw = (first.height // factor, first.width // factor)

@@ -241,6 +241,17 @@ def test_a_camera_at_another_frame_rate_is_warned_of(video_scene, tmp_path):
         config(video_scene, tmp_path).setup().get_outputs("train")
 
 
+def test_a_shorter_camera_is_named_with_the_frame_count_every_camera_has(video_scene, tmp_path):
+    """Frame i of every camera is one moment: a camera with fewer frames than the run needs is refused by name, and
+    the error gives the --dataparser.max-frames that takes the frames every camera has (which then loads)."""
+    write_video(video_scene / "cam03.mp4", clip(2, n=5))
+    with pytest.raises(DataError) as exc:
+        config(video_scene, tmp_path).setup().get_outputs("train")
+    assert str(exc.value) == (f"{video_scene / 'cam03.mp4'} [frame 5]: video has 5 frames but cam00.mp4 has 8; "
+                              "frames 0..7 are needed (--dataparser.max-frames 5 uses the 5 that every camera has)")
+    assert len(config(video_scene, tmp_path, max_frames=5).setup().get_outputs("test").images) == 5
+
+
 def test_unreadable_video(video_scene, tmp_path):
     (video_scene / "cam01.mp4").write_bytes(b"\x00garbage" * 64)
     with pytest.raises(DataError) as exc:
