@@ -54,11 +54,21 @@ class GridScheduleConfig:
     """Final time resolution (HexPlane D-NeRF: 16 -> 24, about a quarter to a half of the frame count)."""
 
     def problems(self) -> Iterator[tuple[str, str]]:
-        """The schedule is log-spaced between the sizes: each must be a positive count."""
+        """The schedule is log-spaced between the sizes: each must be a positive count, the final sizes at least the
+        initial ones (the schedule only upsamples), and the steps increasing (the i-th step gets the i-th size of
+        the schedule: unsorted steps would grow the grid to its final size and then shrink it, and a repeated step
+        would drop a size)."""
         for name in ("init_voxels", "final_voxels", "time_init", "time_final"):
             yield from at_least(name, getattr(self, name), 1)
+        for init, final in (("init_voxels", "final_voxels"), ("time_init", "time_final")):
+            if getattr(self, final) < getattr(self, init):
+                yield final, (f"must be >= {init} ({getattr(self, init)}; the schedule only upsamples), got "
+                              f"{getattr(self, final)}")
+        steps = ' '.join(map(str, self.upsample_steps))
         if min(self.upsample_steps, default=0) < 0:
-            yield "upsample_steps", f"must be steps >= 0, got {' '.join(map(str, self.upsample_steps))}"
+            yield "upsample_steps", f"must be steps >= 0, got {steps}"
+        elif any(b <= a for a, b in zip(self.upsample_steps, self.upsample_steps[1:])):
+            yield "upsample_steps", f"must be increasing steps, got {steps}"
 
 
 @dataclasses.dataclass

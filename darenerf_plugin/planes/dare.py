@@ -71,7 +71,11 @@ class DarePlaneConfig(PlaneParamConfig):
     coefficients (at TensoRF's weights), every other preset planes."""
 
     def problems(self) -> Iterator[tuple[str, str]]:
-        """A negative weight would reward keeping every coefficient, or growing the subbands."""
+        """A negative weight would reward keeping every coefficient, or growing the subbands. Levels: 1 to 6 (each
+        level halves the maps again and the field rounds plane sizes to multiples of 2^levels; table S7 measures
+        1-3). Checked here, with the other flags, so a bad value is the CLI's one-line error."""
+        if not 1 <= self.levels <= 6:
+            yield "levels", f"must be in 1..6, got {self.levels}"
         yield from at_least("mask_weight", self.mask_weight, 0.0)
         yield from at_least("highpass_l1", self.highpass_l1, 0.0)
 
@@ -82,10 +86,6 @@ class DarePlaneConfig(PlaneParamConfig):
         """Without masks the mask settings change nothing; with one level the q-shift filters are never used."""
         out = () if self.masks else ("mask_weight", "mask_lowpass", "mask_init")
         return out + (("qshift",) if self.levels == 1 else ())
-
-    def __post_init__(self) -> None:
-        if not 1 <= self.levels <= 6:
-            raise ValueError(f"levels must be in 1..6, got {self.levels}")
 
 
 @builds(DarePlaneConfig)

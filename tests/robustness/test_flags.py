@@ -35,6 +35,14 @@ BAD_FLAGS = [
     (["--model.field.mlp.hidden", "0"], "--model.field.mlp.hidden must be >= 1, got 0"),
     (["--model.grid.time-init", "0"], "--model.grid.time-init must be >= 1, got 0"),
     (["--viewer-port", "99999"], "--viewer-port must be a TCP port in 1..65535, got 99999"),
+    # schedules that would shrink the grid or give a step another step's size
+    (["--model.grid.final-voxels", "100"], "--model.grid.final-voxels must be >= init_voxels (4096; the schedule only "
+                                           "upsamples), got 100"),
+    (["--model.grid.upsample-steps", "5", "3"], "--model.grid.upsample-steps must be increasing steps, got 5 3"),
+    (["--model.grid.upsample-steps", "3", "3"], "--model.grid.upsample-steps must be increasing steps, got 3 3"),
+    # a plane type's own check (a tyro box before it was one)
+    (["model.field.planes:dare", "--model.field.planes.levels", "7"], "--model.field.planes.levels must be in 1..6, "
+                                                                      "got 7"),
 ]
 
 
