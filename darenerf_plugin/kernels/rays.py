@@ -5,6 +5,11 @@ from jaxtyping import Bool, Float
 from torch import Tensor
 
 
+NEWTON_TOLERANCE = 1e-6
+"""Round-trip error (normalised image units: 1e-3 px at a focal length of 1000 px) of the fixed-point undistortion
+above which :func:`undistort_points` runs Newton's method too."""
+
+
 def undistort_points(
     xd: Float[Tensor, " r"], yd: Float[Tensor, " r"], dist: Float[Tensor, "r 4"], iterations: int = 20
 ) -> tuple[Tensor, Tensor]:
@@ -41,6 +46,11 @@ def undistort_points(
         fy = v * radial + p1 * (r2 + 2 * v * v) + 2 * p2 * u * v - yd
         return fx, fy, radial
 
+    fpx, fpy, _ = residual(x, y)
+    fp_err = torch.nan_to_num(fpx * fpx + fpy * fpy, nan=float("inf"))
+    # photographic distortion converges above: Newton (20 more iterations over the batch) only when it did not
+    if not bool((fp_err > NEWTON_TOLERANCE**2).any()):
+        return x, y
     nx, ny = xd.clone(), yd.clone()
     for _ in range(iterations):
         fx, fy, radial = residual(nx, ny)
@@ -54,10 +64,8 @@ def undistort_points(
         det = torch.where(step, det, torch.ones_like(det))
         nx = torch.where(step, nx - (j22 * fx - j12 * fy) / det, nx)
         ny = torch.where(step, ny - (j11 * fy - j21 * fx) / det, ny)
-    fpx, fpy, _ = residual(x, y)
     nfx, nfy, nradial = residual(nx, ny)
-    newton = (torch.isfinite(nfx) & torch.isfinite(nfy) & (nradial > 0)
-              & (nfx * nfx + nfy * nfy < torch.nan_to_num(fpx * fpx + fpy * fpy, nan=float("inf"))))
+    newton = torch.isfinite(nfx) & torch.isfinite(nfy) & (nradial > 0) & (nfx * nfx + nfy * nfy < fp_err)
     return torch.where(newton, nx, x), torch.where(newton, ny, y)
 
 
