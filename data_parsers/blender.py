@@ -3,8 +3,9 @@
 Format (NeRF-synthetic, Mildenhall et al.; D-NeRF adds a per-frame ``time`` in [0, 1]):
 ``{"camera_angle_x": <horizontal FOV, rad>, "frames": [{"file_path": "./train/r_0", "transform_matrix": 4x4,
 "time"?: t}, ...]}``. ``transform_matrix`` is camera-to-world in OpenGL camera axes; ``file_path`` usually has no
-extension (".png" is appended). Images are straight-alpha RGBA; the pipeline composites them on white (as NeRF,
-D-NeRF, HexPlane and K-Planes do) because they carry alpha.
+extension (".png" is appended; where no PNG of that name exists, the one image of that name in another format).
+Images are straight-alpha RGBA; the pipeline composites them on white (as NeRF, D-NeRF, HexPlane and K-Planes do)
+because they carry alpha.
 """
 
 from __future__ import annotations
@@ -83,9 +84,10 @@ class BlenderDataParser(DataParser):
         entries = frame_entries(meta, path)
         for i, frame, rel in entries:
             where = f"frames[{i}]"
-            if not Path(rel).suffix:
-                rel = rel + ".png"
-            file = confined_path(root, rel, path, f"{where}.file_path")
+            bare = not Path(rel).suffix
+            file = confined_path(root, rel + ".png" if bare else rel, path, f"{where}.file_path")
+            if bare and not file.exists():
+                file = _other_image_extension(file, path, f"{where}.file_path")
             if not file.is_file():
                 why = "is a directory, not an image file" if file.is_dir() else "image file is missing"
                 raise DataError(file, f"{path.name} {where}.file_path", why)
@@ -149,6 +151,23 @@ class BlenderDataParser(DataParser):
                          "principal_point": "camera_angle_x", "times": "frames[{i}].time", "near_far": "near/far",
                          "scene_box": "scene_bound"},
         )
+
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".webp", ".exr", ".tif", ".tiff")
+
+
+def _other_image_extension(png: Path, path: Path, field: str) -> Path:
+    """A file_path without an extension means ".png" (NeRF-synthetic, D-NeRF, nerfstudio's Blender parser); where
+    no such PNG exists but exactly one image of that name in another format does (a copy converted to JPEG), that
+    one. Several candidates are ambiguous: an error naming them."""
+    if not png.parent.is_dir():
+        return png
+    found = sorted(p for p in png.parent.iterdir()
+                   if p.stem == png.stem and p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file())
+    if len(found) > 1:
+        raise DataError(path, field, f"no extension and several images named {png.stem}: "
+                                     f"{', '.join(p.name for p in found)}; give the extension")
+    return found[0] if found else png
 
 
 def detect(folder: Path) -> bool:

@@ -92,3 +92,20 @@ def test_auto_downscale_follows_the_dnerf_protocol(tmp_path):
     static = mod.write_blender_scene(tmp_path / "static", n_train=2, n_test=1, size=800)
     assert parse(static).images.hw == (800, 800)
     assert "NeRF-synthetic trains at full size" in parse(static).metadata["resolution"]
+
+
+def test_a_bare_file_path_finds_the_one_image_of_that_name(static_scene):
+    """file_path without an extension means .png; a scene converted to JPEG (no PNG of that name) loads its JPEGs
+    (RGB, so no alpha and no background), and two candidates of one name are an error naming both."""
+    import imageio.v3 as iio
+
+    for png in static_scene.rglob("*.png"):
+        iio.imwrite(png.with_suffix(".jpg"), iio.imread(png)[..., :3])
+        png.unlink()
+    out = parse(static_scene)
+    assert out.images.channels == 3 and not out.has_alpha
+    assert [p.name for p in out.images.paths][:2] == ["r_0.jpg", "r_1.jpg"]
+    iio.imwrite(static_scene / "train" / "r_1.jpeg", iio.imread(static_scene / "train" / "r_1.jpg"))
+    with pytest.raises(DataError, match=r"\[frames\[1\]\.file_path\]: no extension and several images named r_1: "
+                                        r"r_1\.jpeg, r_1\.jpg; give the extension"):
+        parse(static_scene)
