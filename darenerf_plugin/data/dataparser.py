@@ -219,8 +219,9 @@ def single_time(train: DataparserOutputs) -> float | None:
 def drop_single_time(train: DataparserOutputs, *others: DataparserOutputs) -> str | None:
     """Remove the times of a still scene (:func:`single_time`) from the training split and ``others``, so that no
     time planes are built for one instant (the data decides what is simulated); returns why ("all N training
-    images have time t"), for components.json and errors, or None when the scene has no times or several. An evaluation split with other times is warned about: one
-    training instant cannot predict them, and its images are scored against the still scene."""
+    images have time t"), for components.json and errors, or None when the scene has no times or several. An
+    evaluation split with other times is warned about: one training instant cannot predict them, and its images
+    are scored against the still scene."""
     value = single_time(train)
     if value is None:
         return None
