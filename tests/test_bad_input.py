@@ -160,7 +160,8 @@ def test_folder_in_no_known_format(tmp_path, capsys):
     (["cam00.mp4", "cam01.mp4"], "it holds 2 camNN.mp4 video(s) but no poses_bounds.npy (plenoptic)"),
     (["transforms_test.json", "transforms_val.json"],
      "it holds transforms_test.json, transforms_val.json but no transforms_train.json (blender)"),
-    (["images/a.png"], "images/ but neither poses_bounds.npy nor a COLMAP model in sparse/0 (darenerf-process makes one) (llff)"),
+    (["images/a.png"], "images/ but neither poses_bounds.npy nor a COLMAP model in sparse/0 (darenerf-process "
+                       "makes one) (llff)"),
     (["transforms.json"], "it holds transforms.json without frames or camera intrinsics (nerfstudio)"),
 ], ids=["videos_without_poses", "blender_without_train_split", "images_without_poses", "foreign_transforms"])
 def test_folder_missing_one_file_says_which(files, needle, tmp_path, capsys):
