@@ -110,7 +110,7 @@ class BlenderDataParser(DataParser):
             c2ws.append(m[:3, :4])
             files.append(file)
             fields.append(f"{path.name} {where}")
-            names.append(Path(rel).name)
+            names.append(file.name)
         if times and len(times) != len(entries):
             missing = next(i for i, f, _ in entries if "time" not in f)
             raise DataError(path, f"frames[{missing}].time", "missing while other frames have a time")

@@ -71,7 +71,9 @@ QUICK_HIGHPASS_LR_SCALE = 0.25
 #   so its preset keeps the paper's (BENCHMARKS.md, "Video rigs: TV on the coefficient maps"). One multiple for both
 #   axes: the temporal weight alone back at the paper's is higher on studio's fast motion (+0.36 +- 0.18 dB) and lower
 #   on kitchen's still wall (-0.85 +- 0.25 with the occlusion warm-up), so neither rig's choice is a default
-#   ("Video rigs: the temporal TV weight, both methods").
+#   ("Video rigs: the temporal TV weight, both methods"). A hundred times raises both methods on average on both
+#   rigs, not in every seed (DaReNeRF: kitchen seed 42 -0.31 dB), so it is not the default either ("Video rigs: TV
+#   at a hundred times the paper's, both methods").
 # * LLFF: the baseline's weights (TensoRF's 1e-2 planes / 1e-3 lines; the lines are dense in both methods). On the
 #   shelf the coefficient maps raise DaReNeRF at every evaluation of all three seeds (+0.05 to +0.20 dB; +0.08 / +0.05
 #   / +0.08 at the end; DaReNeRF - TensoRF -0.06 +- 0.02 dB, from -0.13 +- 0.01), and ten times the weight lowers
