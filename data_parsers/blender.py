@@ -20,6 +20,7 @@ import torch
 from darenerf_plugin.configs.base import builds
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
+from darenerf_plugin.data.image_files import IMAGE_SUFFIXES
 from darenerf_plugin.data.images import ImageFileSource
 from darenerf_plugin.data.validate import check_rigid, check_unique_images, common_image_header, read_json_object
 from darenerf_plugin.errors import DataError
@@ -153,9 +154,6 @@ class BlenderDataParser(DataParser):
         )
 
 
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".webp", ".exr", ".tif", ".tiff")
-
-
 def _other_image_extension(png: Path, path: Path, field: str) -> Path:
     """A file_path without an extension means ".png" (NeRF-synthetic, D-NeRF, nerfstudio's Blender parser); where
     no such PNG exists but exactly one image of that name in another format does (a copy converted to JPEG), that
@@ -163,7 +161,7 @@ def _other_image_extension(png: Path, path: Path, field: str) -> Path:
     if not png.parent.is_dir():
         return png
     found = sorted(p for p in png.parent.iterdir()
-                   if p.stem == png.stem and p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file())
+                   if p.stem == png.stem and p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
     if len(found) > 1:
         raise DataError(path, field, f"no extension and several images named {png.stem}: "
                                      f"{', '.join(p.name for p in found)}; give the extension")

@@ -35,13 +35,12 @@ from darenerf_plugin.configs.base import builds
 from darenerf_plugin.data import poses as P
 from darenerf_plugin.data.cameras import Cameras
 from darenerf_plugin.data.dataparser import DataParser, DataParserConfig, DataparserOutputs, Split
+from darenerf_plugin.data.image_files import IMAGE_SUFFIXES
 from darenerf_plugin.data.images import ImageFileSource
 from darenerf_plugin.data.validate import common_image_header, image_header
 from darenerf_plugin.errors import DataError, RunWarning
 from darenerf_plugin.registry import DataParserSpecification
 from darenerf_plugin.utils.io import confined_path, list_confined
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 # COLMAP camera models we can represent: name -> (parameter names). Distortion maps onto OpenCV (k1, k2, p1, p2),
 # which the ray generator inverts (kernels/rays.py: undistort_points).

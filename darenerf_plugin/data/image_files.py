@@ -31,6 +31,9 @@ import numpy as np
 
 from darenerf_plugin.errors import DataError
 
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+"""File extensions the dataparsers look for where a format lists a folder or names an image without one."""
+
 MAX_PIXELS = 2**27
 """Largest image accepted (134 M pixels, e.g. 16384 x 8192; NeRF datasets stay below 16 M)."""
 

@@ -39,34 +39,61 @@ def undistort_points(
         x = torch.where(ok, (xd - dx) / radial, xd)
         y = torch.where(ok, (yd - dy) / radial, yd)
 
-    def residual(u: Tensor, v: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        r2 = u * u + v * v
-        radial = 1 + k1 * r2 + k2 * r2 * r2
-        fx = u * radial + 2 * p1 * u * v + p2 * (r2 + 2 * u * u) - xd
-        fy = v * radial + p1 * (r2 + 2 * v * v) + 2 * p2 * u * v - yd
-        return fx, fy, radial
+    def residual(u: Tensor, v: Tensor) -> tuple[Tensor, Tensor]:
+        du, dv = distort_points(u, v, dist)
+        return du - xd, dv - yd
 
-    fpx, fpy, _ = residual(x, y)
+    fpx, fpy = residual(x, y)
     fp_err = torch.nan_to_num(fpx * fpx + fpy * fpy, nan=float("inf"))
     # photographic distortion converges above: Newton (20 more iterations over the batch) only when it did not
     if not bool((fp_err > NEWTON_TOLERANCE**2).any()):
         return x, y
     nx, ny = xd.clone(), yd.clone()
     for _ in range(iterations):
-        fx, fy, radial = residual(nx, ny)
-        g = 2 * (k1 + 2 * k2 * (nx * nx + ny * ny))  # d radial / d(u, v) = g * (u, v)
+        fx, fy = residual(nx, ny)
+        r2 = nx * nx + ny * ny
+        radial = 1 + k1 * r2 + k2 * r2 * r2
+        g = 2 * (k1 + 2 * k2 * r2)  # d radial / d(u, v) = g * (u, v)
+        # the Jacobian of distort_points; its off-diagonal terms are equal
         j11 = radial + g * nx * nx + 2 * p1 * ny + 6 * p2 * nx
         j12 = g * nx * ny + 2 * p1 * nx + 2 * p2 * ny
-        j21 = g * nx * ny + 2 * p1 * nx + 2 * p2 * ny
         j22 = radial + g * ny * ny + 6 * p1 * ny + 2 * p2 * nx
-        det = j11 * j22 - j12 * j21
+        det = j11 * j22 - j12 * j12
         step = torch.isfinite(det) & (det.abs() > 1e-12)
         det = torch.where(step, det, torch.ones_like(det))
         nx = torch.where(step, nx - (j22 * fx - j12 * fy) / det, nx)
-        ny = torch.where(step, ny - (j11 * fy - j21 * fx) / det, ny)
-    nfx, nfy, nradial = residual(nx, ny)
-    newton = torch.isfinite(nfx) & torch.isfinite(nfy) & (nradial > 0) & (nfx * nfx + nfy * nfy < fp_err)
+        ny = torch.where(step, ny - (j11 * fy - j12 * fx) / det, ny)
+    nfx, nfy = residual(nx, ny)
+    r2 = nx * nx + ny * ny
+    newton = (torch.isfinite(nfx) & torch.isfinite(nfy) & (1 + k1 * r2 + k2 * r2 * r2 > 0)
+              & (nfx * nfx + nfy * nfy < fp_err))
     return torch.where(newton, nx, x), torch.where(newton, ny, y)
+
+
+def distort_points(
+    x: Float[Tensor, " r"], y: Float[Tensor, " r"], dist: Float[Tensor, "r 4"]
+) -> tuple[Tensor, Tensor]:
+    """OpenCV's radial-tangential model (k1, k2, p1, p2): undistorted to distorted normalised image coordinates
+    (the forward map that :func:`undistort_points` inverts)."""
+    k1, k2, p1, p2 = dist.unbind(-1)
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 * r2
+    return x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+
+
+def fisheye_distort(
+    ray: Float[Tensor, "r 3"], k: Float[Tensor, "r 4"]
+) -> tuple[Tensor, Tensor]:
+    """OpenCV's fisheye model: a ray in OpenCV camera axes to distorted normalised image coordinates (the forward map
+    that :func:`fisheye_angles` inverts)."""
+    k1, k2, k3, k4 = k.unbind(-1)
+    x, y, z = ray.unbind(-1)
+    rho = torch.sqrt(x * x + y * y)
+    theta = torch.atan2(rho, z)
+    t2 = theta * theta
+    theta_d = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    scale = torch.where(rho > 1e-12, theta_d / rho.clamp(min=1e-12), torch.ones_like(rho))
+    return x * scale, y * scale
 
 
 def fisheye_angles(
@@ -106,46 +133,39 @@ def undistortion_error_px(
     fisheye: Bool[Tensor, " n"] | None = None,
     per_edge: int = 16,
 ) -> Float[Tensor, " n"]:
-    """Per camera, the largest round-trip error in pixels of the ray generator's undistortion over the image border
-    (where distortion is strongest): each border pixel centre is undistorted as :func:`pixel_rays` does, then
-    distorted again by the forward model (OpenCV's radial-tangential, or its fisheye model), and compared.
+    """Per camera, the largest round-trip error in pixels of the ray generator over the image border (where
+    distortion is strongest): each border pixel centre's ray from :func:`pixel_rays` is projected back through the
+    forward lens model (:func:`distort_points`, or :func:`fisheye_distort` for fisheye cameras) and compared with
+    the pixel, in float64.
 
     A photograph's calibration inverts to well below 1e-3 px; a model that the fixed-point (or Newton) iteration
     cannot invert inside the image (a radial factor that reaches 0, coefficients orders of magnitude off) comes back
     pixels to thousands of pixels away, and every ray near that border would point elsewhere than its pixel.
     """
     n = fx.shape[0]
-    s = torch.linspace(0.0, 1.0, per_edge, dtype=torch.float64)
-    w, h = width.to(torch.float64)[:, None], height.to(torch.float64)[:, None]
-    # border pixel centres: top and bottom rows, left and right columns
-    u = torch.cat([0.5 + s * (w - 1), 0.5 + s * (w - 1), 0.5 + 0 * s * w, (w - 0.5) + 0 * s], dim=1)
-    v = torch.cat([0.5 + 0 * s * h, (h - 0.5) + 0 * s, 0.5 + s * (h - 1), 0.5 + s * (h - 1)], dim=1)
-    f64 = lambda t: t.to(torch.float64)[:, None].expand_as(u)  # noqa: E731
-    fx_, fy_, cx_, cy_ = f64(fx), f64(fy), f64(cx), f64(cy)
-    xd, yd = (u - cx_) / fx_, (v - cy_) / fy_
-    dist = distortion.to(torch.float64)[:, None, :].expand(n, u.shape[1], 4)
-    flat = lambda t: t.reshape(-1)  # noqa: E731
-    # the perspective model for every camera, then the fisheye model where a camera is one (as pixel_rays does)
-    x, y = undistort_points(flat(xd), flat(yd), dist.reshape(-1, 4))
-    k1, k2, p1, p2 = dist.reshape(-1, 4).unbind(-1)
-    r2 = x * x + y * y
-    radial = 1 + k1 * r2 + k2 * r2 * r2
-    ex = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - flat(xd)
-    ey = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - flat(yd)
-    if fisheye is not None and bool(fisheye.any()):
-        X, Y, Z = fisheye_angles(flat(xd), flat(yd), dist.reshape(-1, 4))
-        q1, q2, q3, q4 = dist.reshape(-1, 4).unbind(-1)
-        rho = torch.sqrt(X * X + Y * Y)
-        theta = torch.atan2(rho, Z)
-        t2 = theta * theta
-        theta_d = theta * (1 + t2 * (q1 + t2 * (q2 + t2 * (q3 + t2 * q4))))
-        scale = torch.where(rho > 1e-12, theta_d / rho.clamp(min=1e-12), torch.ones_like(rho))
-        fish = fisheye[:, None].expand_as(u).reshape(-1)
-        ex = torch.where(fish, X * scale - flat(xd), ex)
-        ey = torch.where(fish, Y * scale - flat(yd), ey)
-    err = torch.sqrt((ex * flat(fx_)) ** 2 + (ey * flat(fy_)) ** 2)
+    f64 = torch.float64
+    s = torch.linspace(0.0, 1.0, per_edge, dtype=f64)
+    w, h = width.to(f64)[:, None], height.to(f64)[:, None]
+    zero = torch.zeros_like(s)
+    # border pixels (column, row indices): top and bottom rows, left and right columns
+    cols = torch.cat([s * (w - 1), s * (w - 1), zero + 0 * w, (w - 1) + zero], dim=1)
+    rows = torch.cat([zero + 0 * h, (h - 1) + zero, s * (h - 1), s * (h - 1)], dim=1)
+    m = cols.shape[1]
+    each = lambda t: t.to(f64)[:, None].expand(n, m).reshape(-1)  # noqa: E731
+    dist = distortion.to(f64)[:, None, :].expand(n, m, 4).reshape(-1, 4)
+    fish = None if fisheye is None else fisheye[:, None].expand(n, m).reshape(-1)
+    c2w = torch.eye(4, dtype=f64)[:3].expand(n * m, 3, 4)
+    _, d = pixel_rays(c2w, each(fx), each(fy), each(cx), each(cy), cols.reshape(-1), rows.reshape(-1), dist, fish)
+    ray = d * torch.tensor([1.0, -1.0, -1.0], dtype=f64)  # OpenGL camera axes to OpenCV's
+    xd, yd = distort_points(ray[:, 0] / ray[:, 2], ray[:, 1] / ray[:, 2], dist)
+    if fish is not None and bool(fish.any()):
+        fxd, fyd = fisheye_distort(ray, dist)
+        xd, yd = torch.where(fish, fxd, xd), torch.where(fish, fyd, yd)
+    u = (xd * each(fx) + each(cx)).reshape(n, m)
+    v = (yd * each(fy) + each(cy)).reshape(n, m)
+    err = torch.sqrt((u - (cols + 0.5)) ** 2 + (v - (rows + 0.5)) ** 2)
     err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
-    return err.reshape(n, -1).amax(dim=1)
+    return err.amax(dim=1)
 
 
 def pixel_rays(

@@ -13,10 +13,10 @@ from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from darenerf_plugin.data.image_files import IMAGE_SUFFIXES
 from darenerf_plugin.process.frames import ProcessError
 from darenerf_plugin.utils.progress import track
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 MIN_IMAGES = 3
 PROGRESS_FROM = 50
 """Folders of fewer images decode in a second or two: no progress line then, so that a bad file gives one line."""
